@@ -1,0 +1,98 @@
+"""Colored voxel cubes (CVC, paper sec. 3.1): each voxel of a cube takes the colour of the
+pixel its centre projects to in one view, which encodes that camera into the network input.
+
+Built for many (cube, view) samples at once: samples are grouped by view and each view's
+image is sampled once (bilinear, `grid_sample`) for all its samples. A voxel that projects
+outside the image or lies behind the camera is marked invalid and set to 0 (the cube's mean
+after mean subtraction), never coloured by a clamped border pixel.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+class ViewStack:
+    """The images and cameras of a job as tensors, ready for sampling.
+
+    images: list of (H_v, W_v, 3) uint8 numpy arrays (sizes may differ per view);
+    K, R, t: (V, 3, 3), (V, 3, 3), (V, 3) numpy or tensors.
+    """
+
+    def __init__(self, images, K, R, t, device="cpu"):
+        self.device = torch.device(device)
+        self.images = [
+            torch.as_tensor(im, device=self.device).permute(2, 0, 1).float().div_(255.0).unsqueeze(0)
+            for im in images
+        ]
+        self.sizes = torch.tensor([[im.shape[1], im.shape[0]] for im in images], dtype=torch.float64)
+        self.K = torch.as_tensor(K, dtype=torch.float64, device=self.device)
+        self.R = torch.as_tensor(R, dtype=torch.float64, device=self.device)
+        self.t = torch.as_tensor(t, dtype=torch.float64, device=self.device)
+
+    def __len__(self):
+        return len(self.images)
+
+
+def project_points(points: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor):
+    """points: (N, 3); K, R: (3, 3); t: (3,) → uv (N, 2) pixels, depth (N,). OpenCV convention."""
+    x = points @ R.T + t
+    depth = x[:, 2]
+    uvw = x @ K.T
+    uv = uvw[:, :2] / depth.clamp_min(1e-12).unsqueeze(1)
+    return uv, depth
+
+
+def build_cvcs(views: ViewStack, centers: torch.Tensor, view_index: torch.Tensor, subtract_mean: bool = True):
+    """Colored voxel cubes for a batch of (cube, view) samples.
+
+    centers: (B, s, s, s, 3) world voxel centres (float64) of each sample's cube;
+    view_index: (B,) long, the view of each sample.
+    Returns cvc (B, 3, s, s, s) float32 (mean colour of the valid voxels subtracted when
+    subtract_mean) and valid (B, s, s, s) bool.
+    """
+    B = centers.shape[0]
+    spatial = centers.shape[1:4]
+    n = spatial.numel()
+    dev = views.device
+    cvc = torch.zeros(B, 3, n, device=dev)
+    valid = torch.zeros(B, n, dtype=torch.bool, device=dev)
+    flat = centers.reshape(B, n, 3).to(dev, torch.float64)
+    view_index = torch.as_tensor(view_index, device="cpu")
+    for v in torch.unique(view_index).tolist():
+        rows = (view_index == v).nonzero().squeeze(1).to(dev)
+        pts = flat[rows].reshape(-1, 3)
+        uv, depth = project_points(pts, views.K[v], views.R[v], views.t[v])
+        W, H = views.sizes[v].tolist()
+        ok = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= W) & (uv[:, 1] >= 0) & (uv[:, 1] <= H)
+        # grid_sample with align_corners=False maps -1 / +1 to the outer edges of the border
+        # pixels, which is exactly our [0, W] × [0, H] image convention.
+        grid = torch.stack([uv[:, 0] / W * 2 - 1, uv[:, 1] / H * 2 - 1], -1).float()
+        grid = torch.where(ok.unsqueeze(1), grid, torch.zeros_like(grid))
+        col = F.grid_sample(
+            views.images[v], grid.view(1, 1, -1, 2), mode="bilinear", padding_mode="border", align_corners=False
+        )  # (1, 3, 1, N)
+        col = col.view(3, len(rows), n).permute(1, 0, 2)
+        okr = ok.view(len(rows), n)
+        cvc[rows] = col * okr.unsqueeze(1)
+        valid[rows] = okr
+    if subtract_mean:
+        cnt = valid.sum(1, keepdim=True).clamp_min(1).unsqueeze(1)  # (B, 1, 1)
+        mean = cvc.sum(2, keepdim=True) / cnt
+        cvc = (cvc - mean) * valid.unsqueeze(1)
+    return cvc.view(B, 3, *spatial), valid.view(B, *spatial)
+
+
+def cube_centers(origin, voxel_size: float, cube_origins: torch.Tensor, s: int) -> torch.Tensor:
+    """cube_origins: (B, 3) integer voxel index of each cube's first voxel →
+    (B, s, s, s, 3) float64 world centres (grid axes x, y, z)."""
+    local = torch.arange(s, dtype=torch.float64)
+    offs = torch.stack(torch.meshgrid(local, local, local, indexing="ij"), -1)  # (s, s, s, 3)
+    base = torch.as_tensor(origin, dtype=torch.float64) + torch.as_tensor(cube_origins, dtype=torch.float64) * voxel_size
+    return base[:, None, None, None, :] + offs * voxel_size
+
+
+def pair_input(cvc: torch.Tensor, first: torch.Tensor, second: torch.Tensor) -> torch.Tensor:
+    """Stack two CVCs per sample into the network's 6-channel input.
+    cvc: (N, 3, s, s, s); first, second: (B,) indices into cvc → (B, 6, s, s, s)."""
+    return torch.cat([cvc[first], cvc[second]], 1)
