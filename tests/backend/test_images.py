@@ -111,7 +111,8 @@ def test_image_size(tmp_path, name, params):
 def test_jpeg_size_skips_large_segments(tmp_path):
     # An APP segment (like EXIF) before the frame header must be skipped, not parsed.
     path = write(tmp_path / "x.jpg", np.zeros((9, 11, 3), np.uint8))
-    data = open(path, "rb").read()
+    with open(path, "rb") as f:
+        data = f.read()
     app = b"\xff\xe1" + (2 + 3000).to_bytes(2, "big") + b"\xc0" * 3000
     (tmp_path / "exif.jpg").write_bytes(data[:2] + app + data[2:])
     assert image_size(str(tmp_path / "exif.jpg")) == (11, 9)
