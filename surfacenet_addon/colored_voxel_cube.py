@@ -43,13 +43,16 @@ def project_points(points: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: to
     return uv, depth
 
 
-def build_cvcs(views: ViewStack, centers: torch.Tensor, view_index: torch.Tensor, subtract_mean: bool = True):
+def build_cvcs(views: ViewStack, centers: torch.Tensor, view_index: torch.Tensor, subtract_mean: bool = True,
+               return_pixels: bool = False):
     """Colored voxel cubes for a batch of (cube, view) samples.
 
     centers: (B, s, s, s, 3) world voxel centres (float64) of each sample's cube;
     view_index: (B,) long, the view of each sample.
     Returns cvc (B, 3, s, s, s) float32 (mean colour of the valid voxels subtracted when
-    subtract_mean) and valid (B, s, s, s) bool.
+    subtract_mean, else colours in [0, 1]) and valid (B, s, s, s) bool; with return_pixels
+    also pixels (B, s, s, s) int64, the index v·W + u of the pixel each voxel falls in
+    (−1 where invalid), which identifies the voxel's ray for ray pooling.
     """
     B = centers.shape[0]
     spatial = centers.shape[1:4]
@@ -57,6 +60,7 @@ def build_cvcs(views: ViewStack, centers: torch.Tensor, view_index: torch.Tensor
     dev = views.device
     cvc = torch.zeros(B, 3, n, device=dev)
     valid = torch.zeros(B, n, dtype=torch.bool, device=dev)
+    pixels = torch.full((B, n), -1, dtype=torch.int64, device=dev) if return_pixels else None
     flat = centers.reshape(B, n, 3).to(dev, torch.float64)
     view_index = torch.as_tensor(view_index, device="cpu")
     for v in torch.unique(view_index).tolist():
@@ -76,11 +80,27 @@ def build_cvcs(views: ViewStack, centers: torch.Tensor, view_index: torch.Tensor
         okr = ok.view(len(rows), n)
         cvc[rows] = col * okr.unsqueeze(1)
         valid[rows] = okr
+        if return_pixels:
+            iu = uv[:, 0].floor().clamp(0, W - 1).long()
+            iv = uv[:, 1].floor().clamp(0, H - 1).long()
+            pixels[rows] = torch.where(ok, iv * int(W) + iu, -1).view(len(rows), n)
+    cvc = cvc.view(B, 3, *spatial)
+    valid = valid.view(B, *spatial)
     if subtract_mean:
-        cnt = valid.sum(1, keepdim=True).clamp_min(1).unsqueeze(1)  # (B, 1, 1)
-        mean = cvc.sum(2, keepdim=True) / cnt
-        cvc = (cvc - mean) * valid.unsqueeze(1)
-    return cvc.view(B, 3, *spatial), valid.view(B, *spatial)
+        cvc = subtract_cube_mean(cvc, valid)
+    if return_pixels:
+        return cvc, valid, pixels.view(B, *spatial)
+    return cvc, valid
+
+
+def subtract_cube_mean(cvc: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """cvc: (B, 3, s, s, s) colours, valid: (B, s, s, s) → each sample's colours minus the
+    mean colour of its valid voxels, invalid voxels 0. Removes a view's overall brightness
+    so that the network compares patterns, not exposure."""
+    v = valid.unsqueeze(1).to(cvc.dtype)
+    cnt = v.sum((2, 3, 4), keepdim=True).clamp_min(1)
+    mean = (cvc * v).sum((2, 3, 4), keepdim=True) / cnt
+    return (cvc - mean) * v
 
 
 def cube_centers(origin, voxel_size: float, cube_origins: torch.Tensor, s: int) -> torch.Tensor:

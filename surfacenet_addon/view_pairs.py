@@ -1,0 +1,108 @@
+"""Which view pairs look at a cube, and how much each pair's prediction counts.
+
+The geometric rule (the fallback until the learned r(θ, d, e_i, e_j) of paper sec. 4.1
+exists): a view is usable for a cube when it sees at least `min_coverage` of the cube's
+corners and centre in front of it and inside its image; a pair's score is its coverage times
+a bell on the baseline angle θ between the two rays to the cube centre, highest near
+`best_angle` (wide enough for depth, narrow enough that both views see the same surface
+patch), zero outside [min_angle, max_angle]. The N_v best pairs are fused with equal weights
+(the paper's plain-mean fusion), each view appearing in at most `max_pairs_per_view` of a
+cube's pairs, so that ray pooling gets votes from many distinct views.
+
+numpy only: runs once per job on cube centres, not per voxel.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PairRule:
+    """Parameters of the geometric pair rule (angles in degrees)."""
+
+    min_angle: float = 4.0
+    """Pairs with a smaller baseline angle see too little parallax."""
+    max_angle: float = 60.0
+    """Pairs with a larger angle rarely see the same side of a surface."""
+    best_angle: float = 20.0
+    """Angle of the highest score."""
+    angle_sigma: float = 12.0
+    """Width of the bell on the angle."""
+    min_coverage: float = 0.5
+    """Fraction of the cube's 9 test points a view must see."""
+    max_pairs_per_view: int = 2
+    """Most pairs of one cube that may share a view."""
+
+
+def view_coverage(cube_points: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """Fraction of each cube's test points that each view sees.
+
+    cube_points: (C, Q, 3) world points per cube (corners and centre); K, R: (V, 3, 3);
+    t: (V, 3); sizes: (V, 2) width, height → (C, V) in [0, 1].
+    """
+    C, Q, _ = cube_points.shape
+    pts = cube_points.reshape(-1, 3)
+    out = np.zeros((C, len(K)))
+    for v in range(len(K)):
+        x = pts @ R[v].T + t[v]
+        z = x[:, 2]
+        uv = (x @ K[v].T)[:, :2] / np.where(z > 1e-12, z, 1e-12)[:, None]
+        ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= sizes[v, 0]) & (uv[:, 1] >= 0) & (uv[:, 1] <= sizes[v, 1])
+        out[:, v] = ok.reshape(C, Q).mean(1)
+    return out
+
+
+def pair_angles(centers: np.ndarray, cam_centers: np.ndarray) -> np.ndarray:
+    """centers: (C, 3), cam_centers: (V, 3) → (C, V, V) angle in degrees between the rays
+    from each camera centre to each cube centre."""
+    d = centers[:, None, :] - cam_centers[None, :, :]
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    cos = np.clip(np.einsum("cvk,cwk->cvw", d, d), -1.0, 1.0)
+    return np.degrees(np.arccos(cos))
+
+
+def select_pairs(coverage: np.ndarray, angles: np.ndarray, nv: int, rule: PairRule = PairRule()):
+    """Choose up to nv pairs per cube.
+
+    coverage: (C, V); angles: (C, V, V) degrees.
+    Returns pairs (C, nv, 2) int16 (−1 padding), weights (C, nv) float32 (1 for a pair, 0
+    for padding) and scores (C, nv) float32 (the rule's score, for reports).
+    """
+    C, V = coverage.shape
+    usable = coverage >= rule.min_coverage
+    bell = np.exp(-0.5 * ((angles - rule.best_angle) / rule.angle_sigma) ** 2)
+    inside = (angles >= rule.min_angle) & (angles <= rule.max_angle)
+    score = bell * inside * (coverage[:, :, None] * coverage[:, None, :]) * (usable[:, :, None] & usable[:, None, :])
+    iu, ju = np.triu_indices(V, 1)
+    flat = score[:, iu, ju]  # (C, V(V-1)/2)
+    order = np.argsort(-flat, axis=1, kind="stable")
+    pairs = np.full((C, nv, 2), -1, np.int16)
+    scores = np.zeros((C, nv), np.float32)
+    # Greedy pick in score order, capping how often a view repeats. The loop is over cubes
+    # and a few candidate pairs each; it runs once per job on at most ~10^5 cubes.
+    top = min(order.shape[1], max(4 * nv, nv + 2 * V))
+    for c in range(C):
+        used = np.zeros(V, np.int32)
+        k = 0
+        for p in order[c, :top]:
+            if flat[c, p] <= 0 or k == nv:
+                break
+            i, j = iu[p], ju[p]
+            if used[i] >= rule.max_pairs_per_view or used[j] >= rule.max_pairs_per_view:
+                continue
+            pairs[c, k] = (i, j)
+            scores[c, k] = flat[c, p]
+            used[i] += 1
+            used[j] += 1
+            k += 1
+    weights = (pairs[:, :, 0] >= 0).astype(np.float32)
+    return pairs, weights, scores
+
+
+def cube_test_points(cube_origins: np.ndarray, origin: np.ndarray, voxel_size: float, s: int) -> np.ndarray:
+    """(C, 3) cube origins → (C, 9, 3) world corners and centre of each cube's core."""
+    corners = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)] + [[0.5, 0.5, 0.5]], float)
+    lo = origin + cube_origins * voxel_size
+    return lo[:, None, :] + corners[None] * (s - 1) * voxel_size
