@@ -45,7 +45,8 @@ def project_points(points: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: to
 
 def build_cvcs(views: ViewStack, centers: torch.Tensor, view_index: torch.Tensor, subtract_mean: bool = True,
                return_pixels: bool = False):
-    """Colored voxel cubes for a batch of (cube, view) samples.
+    """Colored voxel cubes for a batch of (cube, view) samples at arbitrary voxel centres
+    (training rotates its cubes).
 
     centers: (B, s, s, s, 3) world voxel centres (float64) of each sample's cube;
     view_index: (B,) long, the view of each sample.
@@ -55,35 +56,73 @@ def build_cvcs(views: ViewStack, centers: torch.Tensor, view_index: torch.Tensor
     (−1 where invalid), which identifies the voxel's ray for ray pooling.
     """
     B = centers.shape[0]
-    spatial = centers.shape[1:4]
+    flat = centers.reshape(B, -1, 3).to(views.device, torch.float64)
+
+    def project(v, rows):
+        return project_points(flat[rows].reshape(-1, 3), views.K[v], views.R[v], views.t[v])
+
+    return _sample_views(views, view_index, project, B, centers.shape[1:4], subtract_mean, return_pixels)
+
+
+def build_grid_cvcs(views: ViewStack, origin, voxel_size: float, cube_origins: torch.Tensor, s: int,
+                    view_index: torch.Tensor, subtract_mean: bool = True, return_pixels: bool = False):
+    """The same as build_cvcs(views, cube_centers(origin, voxel_size, cube_origins, s), ...)
+    for axis-aligned grid cubes, but faster: projection is affine in the voxel index before
+    the perspective divide, so K(R X + t) is built from three per-axis steps instead of a
+    matrix product per voxel. cube_origins: (B, 3) integer voxel index of each sample's cube."""
+    B = len(cube_origins)
+    dev = views.device
+    base = torch.as_tensor(origin, dtype=torch.float64, device=dev) + torch.as_tensor(
+        cube_origins, dtype=torch.float64, device=dev) * voxel_size  # (B, 3) first voxel centre
+    step = torch.arange(s, dtype=torch.float64, device=dev) * voxel_size
+
+    def project(v, rows):
+        KR = views.K[v] @ views.R[v]
+        a = base[rows] @ KR.T + views.K[v] @ views.t[v]  # (b, 3) homogeneous pixel of voxel 0
+        ax = step[:, None] * KR[:, 0]  # (s, 3) per-step along x, y, z
+        ay = step[:, None] * KR[:, 1]
+        az = step[:, None] * KR[:, 2]
+        uvw = a[:, None, None, None, :] + ax[None, :, None, None] + ay[None, None, :, None] + az[None, None, None, :]
+        uvw = uvw.reshape(-1, 3)
+        z = views.R[v, 2]  # depth = R[2] · X + t[2], also affine
+        depth = (base[rows] @ z + views.t[v, 2])[:, None, None, None] + (step[:, None, None] * z[0] + step[None, :, None] * z[1] + step[None, None, :] * z[2])
+        depth = depth.reshape(-1)
+        # K's last row is (0, 0, 1), so uvw's third component is the depth itself.
+        uv = uvw[:, :2] / uvw[:, 2:].clamp_min(1e-12)
+        return uv, depth
+
+    return _sample_views(views, view_index, project, B, torch.Size((s, s, s)), subtract_mean, return_pixels)
+
+
+def _sample_views(views, view_index, project, B, spatial, subtract_mean, return_pixels):
+    """Shared sampling: project(v, rows) → uv (N, 2), depth (N,) for the samples `rows` of
+    view v; each view's image is sampled once for all its samples."""
     n = spatial.numel()
     dev = views.device
     cvc = torch.zeros(B, 3, n, device=dev)
     valid = torch.zeros(B, n, dtype=torch.bool, device=dev)
     pixels = torch.full((B, n), -1, dtype=torch.int64, device=dev) if return_pixels else None
-    flat = centers.reshape(B, n, 3).to(dev, torch.float64)
     view_index = torch.as_tensor(view_index, device="cpu")
     for v in torch.unique(view_index).tolist():
         rows = (view_index == v).nonzero().squeeze(1).to(dev)
-        pts = flat[rows].reshape(-1, 3)
-        uv, depth = project_points(pts, views.K[v], views.R[v], views.t[v])
+        uv, depth = project(v, rows)
         W, H = views.sizes[v].tolist()
         ok = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= W) & (uv[:, 1] >= 0) & (uv[:, 1] <= H)
         # grid_sample with align_corners=False maps -1 / +1 to the outer edges of the border
         # pixels, which is exactly our [0, W] × [0, H] image convention.
-        grid = torch.stack([uv[:, 0] / W * 2 - 1, uv[:, 1] / H * 2 - 1], -1).float()
-        grid = torch.where(ok.unsqueeze(1), grid, torch.zeros_like(grid))
+        grid = torch.stack([uv[:, 0] * (2 / W) - 1, uv[:, 1] * (2 / H) - 1], -1).float()
+        grid.masked_fill_(~ok.unsqueeze(1), 0.0)
         col = F.grid_sample(
             views.images[v], grid.view(1, 1, -1, 2), mode="bilinear", padding_mode="border", align_corners=False
         )  # (1, 3, 1, N)
-        col = col.view(3, len(rows), n).permute(1, 0, 2)
         okr = ok.view(len(rows), n)
-        cvc[rows] = col * okr.unsqueeze(1)
-        valid[rows] = okr
+        col = col.view(3, len(rows), n).permute(1, 0, 2) * okr.unsqueeze(1)
+        cvc.index_copy_(0, rows, col)
+        valid.index_copy_(0, rows, okr)
         if return_pixels:
             iu = uv[:, 0].floor().clamp(0, W - 1).long()
             iv = uv[:, 1].floor().clamp(0, H - 1).long()
-            pixels[rows] = torch.where(ok, iv * int(W) + iu, -1).view(len(rows), n)
+            pixels.index_copy_(0, rows, torch.where(ok, iv * int(W) + iu, -1).view(len(rows), n))
     cvc = cvc.view(B, 3, *spatial)
     valid = valid.view(B, *spatial)
     if subtract_mean:

@@ -80,3 +80,22 @@ def test_mean_subtraction_zeroes_mean_over_valid_voxels():
         assert m.sum() > 10
         np.testing.assert_allclose(sub[b][:, m].mean(1).numpy(), 0, atol=1e-5)
         assert torch.all(sub[b][:, ~m] == 0)
+
+
+def test_grid_fast_path_matches_general_path():
+    from surfacenet_addon.colored_voxel_cube import build_grid_cvcs
+
+    rng = np.random.default_rng(2)
+    imgs, K, R, t = _views(rng)
+    views = ViewStack(imgs, K, R, t)
+    origins = torch.tensor([[-3, -3, -2], [-2, -2, -40], [0, -5, 1]])
+    origin = np.array([0.01, -0.02, 0.03])
+    cube_of = torch.tensor([0, 0, 1, 2, 2])
+    view_index = torch.tensor([0, 1, 1, 0, 1])
+    centers = cube_centers(origin, 0.12, origins, 6)
+    a = build_cvcs(views, centers[cube_of], view_index, subtract_mean=True, return_pixels=True)
+    b = build_grid_cvcs(views, origin, 0.12, origins[cube_of], 6, view_index, subtract_mean=True, return_pixels=True)
+    torch.testing.assert_close(b[0], a[0], atol=1e-4, rtol=0)
+    assert torch.equal(a[1], b[1])
+    # Pixel ids may differ only where a voxel projects within rounding error of a pixel edge.
+    assert (a[2] != b[2]).float().mean() < 2e-3
