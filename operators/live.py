@@ -1,0 +1,123 @@
+"""Live tweaking: τ, γ, β (adaptive) and N_v re-extract a result's points from its cache.
+
+No network and no subprocess: the cache holds every candidate voxel with its per-pair
+probabilities, and `surface_extraction` (numpy only) turns it into points in Blender's own
+Python. Caches are memoised (the last few, keyed by path, size and mtime) so dragging a
+slider only re-runs the extraction.
+"""
+from __future__ import annotations
+
+import os
+import time
+from collections import OrderedDict
+
+from ..surfacenet_addon.errors import InputError, SurfaceNetError
+from ..surfacenet_addon.job import Params
+from . import result_object
+
+#: How many caches stay in memory.
+MEMO_SIZE = 2
+_memo: "OrderedDict[str, tuple[tuple, object]]" = OrderedDict()
+
+
+def load_cache(path: str):
+    """The ResultCache at path, from memory when the file has not changed.
+
+    InputError with a readable message when the file is gone or unreadable.
+    """
+    from ..surfacenet_addon.result_cache import load_cache as _load
+
+    if not path:
+        raise InputError("This object has no result cache: reconstruct again")
+    try:
+        st = os.stat(path)
+    except OSError:
+        _memo.pop(path, None)
+        raise InputError(f"The result cache is gone ({path}): reconstruct again to tweak this result") from None
+    key = (st.st_size, st.st_mtime_ns)
+    hit = _memo.get(path)
+    if hit is not None and hit[0] == key:
+        _memo.move_to_end(path)
+        return hit[1]
+    cache = _load(path)
+    _memo[path] = (key, cache)
+    _memo.move_to_end(path)
+    while len(_memo) > MEMO_SIZE:
+        _memo.popitem(last=False)
+    return cache
+
+
+def forget(path: str | None = None) -> None:
+    """Drop one memoised cache (or all)."""
+    if path is None:
+        _memo.clear()
+    else:
+        _memo.pop(path, None)
+
+
+def params_of(settings) -> Params:
+    """The Params a result's (or the scene's) settings stand for."""
+    return Params(
+        tau=float(settings.tau),
+        gamma=float(settings.gamma),
+        beta=float(settings.beta) if settings.use_adaptive else None,
+        nv=int(settings.nv),
+    )
+
+
+def extract(cache, params: Params):
+    """SurfacePoints of the cache for params (surface_extraction.extract_surface)."""
+    from ..surfacenet_addon.surface_extraction import extract_surface
+
+    params.validate()
+    return extract_surface(cache, params)
+
+
+def refresh(obj) -> int:
+    """Rebuild a result object's points from its cache with its current settings.
+
+    Returns the point count; raises SurfaceNetError (cache gone, bad parameters) leaving the
+    object as it was.
+    """
+    if not result_object.is_result(obj):
+        raise InputError(f"'{obj.name}' is not a SurfaceNet result")
+    settings = obj.surfacenet
+    cache = load_cache(obj[result_object.CACHE_KEY])
+    params = params_of(settings)
+    if params.nv > cache.n_pairs:
+        raise InputError(f"N_v is at most {cache.n_pairs} for this result (the pairs its cache holds)")
+    t0 = time.perf_counter()
+    surf = extract(cache, params)
+    result_object.set_points(obj.data, surf.points, surf.colors)
+    n = len(surf.points)
+    settings.point_count = n
+    settings.max_nv = cache.n_pairs
+    settings.status = f"{n:,} points ({(time.perf_counter() - t0) * 1000:.0f} ms)"
+    return n
+
+
+_suspended = False
+
+
+class suspended:
+    """Within `with suspended():`, setting result parameters does not re-extract."""
+
+    def __enter__(self):
+        global _suspended
+        self._prev, _suspended = _suspended, True
+
+    def __exit__(self, *exc):
+        global _suspended
+        _suspended = self._prev
+
+
+def on_param_update(settings, context) -> None:
+    """Update callback of the result settings: re-extract, or say why not in status."""
+    obj = settings.id_data
+    if _suspended or not result_object.is_result(obj):
+        return
+    try:
+        refresh(obj)
+    except SurfaceNetError as e:
+        settings.status = str(e)
+        print(f"SurfaceNet: {obj.name}: {e}")

@@ -1,0 +1,106 @@
+"""Settings: the scene's (what the next run uses), each result's (the live sliders), and the
+window manager's run state (progress; not saved in the file, not part of undo)."""
+from __future__ import annotations
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+
+from . import live
+
+_TAU = dict(name="τ", description="Probability threshold: voxels above it become points", default=0.7,
+            min=0.01, max=0.99, soft_min=0.3, soft_max=0.95)
+_GAMMA = dict(name="γ", description="Ray pooling: share of the views that must vote for a voxel (0 keeps all)",
+              default=0.8, min=0.0, max=1.0, subtype="FACTOR")
+_BETA = dict(name="β", description="Adaptive threshold trade-off between completeness and thinness",
+             default=6.0, min=0.0, soft_max=20.0)
+_ADAPTIVE = dict(name="Adaptive", description="Choose the threshold per cube (β) instead of a constant τ",
+                 default=False)
+_NV = dict(name="N_v", description="View pairs fused per cube", default=5, min=1, soft_max=10)
+
+
+def _volume_poll(self, obj):
+    return obj.type in {"MESH", "EMPTY"}
+
+
+class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
+    """What the next Reconstruct uses (scene.surfacenet)."""
+
+    volume_object: PointerProperty(
+        name="Volume", type=bpy.types.Object, poll=_volume_poll,
+        description="Box to reconstruct (a cube or an empty); empty means the object named 'Volume'",
+    )
+    voxel_size: FloatProperty(
+        name="Voxel Size", description="Edge of one voxel: the spacing of the points", default=0.02,
+        min=1e-6, soft_min=0.0005, soft_max=0.5, precision=4, step=0.1, subtype="DISTANCE", unit="LENGTH",
+    )
+    cube_size: EnumProperty(
+        name="Cube Size", description="Edge of the cubes the network sees, in voxels",
+        items=[("32", "32", "32³ voxels per cube (faster, less context)"),
+               ("64", "64", "64³ voxels per cube (8× the work per cube)")],
+        default="32",
+    )
+    use_selected_cameras: BoolProperty(
+        name="Selected Cameras Only", description="Use only the selected cameras instead of every camera",
+        default=False,
+    )
+    replace_previous: BoolProperty(
+        name="Replace Previous", description="Delete earlier SurfaceNet results when a new one is made",
+        default=False,
+    )
+    point_radius: FloatProperty(
+        name="Point Radius", description="Radius of the displayed points (0 means half the voxel size)",
+        default=0.0, min=0.0, soft_max=0.1, precision=4, subtype="DISTANCE", unit="LENGTH",
+    )
+    tau: FloatProperty(**_TAU)
+    gamma: FloatProperty(**_GAMMA)
+    use_adaptive: BoolProperty(**_ADAPTIVE)
+    beta: FloatProperty(**_BETA)
+    nv: IntProperty(**_NV)
+
+
+def _upd(self, context):
+    live.on_param_update(self, context)
+
+
+class SurfaceNetResultSettings(bpy.types.PropertyGroup):
+    """One result's post-processing parameters (object.surfacenet); changing one re-extracts."""
+
+    tau: FloatProperty(update=_upd, **_TAU)
+    gamma: FloatProperty(update=_upd, **_GAMMA)
+    use_adaptive: BoolProperty(update=_upd, **_ADAPTIVE)
+    beta: FloatProperty(update=_upd, **_BETA)
+    nv: IntProperty(update=_upd, **_NV)
+    max_nv: IntProperty(name="Pairs in Cache", default=0, min=0)
+    point_count: IntProperty(name="Points", default=0, min=0)
+    status: StringProperty(name="Status", default="")
+
+
+class SurfaceNetRunState(bpy.types.PropertyGroup):
+    """The running reconstruction, for the panel (window_manager.surfacenet)."""
+
+    running: BoolProperty(default=False)
+    progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR")
+    status: StringProperty(default="")
+    message: StringProperty(default="", description="How the last run ended")
+    message_is_error: BoolProperty(default=False)
+    backend_report: StringProperty(default="", description="Result of Check Backend")
+
+
+classes = (SurfaceNetSceneSettings, SurfaceNetResultSettings, SurfaceNetRunState)
+
+
+def register_properties() -> None:
+    bpy.types.Scene.surfacenet = PointerProperty(type=SurfaceNetSceneSettings)
+    bpy.types.Object.surfacenet = PointerProperty(type=SurfaceNetResultSettings)
+    bpy.types.WindowManager.surfacenet = PointerProperty(type=SurfaceNetRunState)
+    bpy.types.Object.surfacenet_image = PointerProperty(
+        name="Reference Image", type=bpy.types.Image,
+        description="Photo taken by this camera (instead of its first background image)",
+    )
+
+
+def unregister_properties() -> None:
+    for owner, name in ((bpy.types.Object, "surfacenet_image"), (bpy.types.WindowManager, "surfacenet"),
+                        (bpy.types.Object, "surfacenet"), (bpy.types.Scene, "surfacenet")):
+        if hasattr(owner, name):
+            delattr(owner, name)

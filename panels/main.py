@@ -1,0 +1,164 @@
+"""SURFACENET_PT_main and its sub-panels: volume and grid with the cost estimate,
+Reconstruct / Cancel with progress, the live parameters of the selected result, export."""
+from __future__ import annotations
+
+import bpy
+
+from ..operators import estimate as est
+from ..operators import reconstruct, result_object, scene_reader
+from ..surfacenet_addon.errors import SurfaceNetError
+
+
+class _SidebarPanel:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "SurfaceNet"
+
+
+def _grid_summary(scene):
+    """(lines, error) describing the grid the next run would use."""
+    s = scene.surfacenet
+    try:
+        vol = scene_reader.find_volume(scene, s.volume_object)
+        bbox = scene_reader.volume_bbox(vol)
+    except SurfaceNetError as e:
+        return [], str(e)
+    cams = scene_reader.camera_objects(scene)
+    e = est.estimate(bbox[3:] - bbox[:3], s.voxel_size, int(s.cube_size), s.nv)
+    g = e.grid
+    lines = [
+        f"Grid {g[0]}×{g[1]}×{g[2]} = {est.format_count(e.voxels)} voxels",
+        f"{est.format_count(e.cubes)} cubes, {len(cams)} cameras",
+        f"≤ {est.format_seconds(e.seconds)} on CPU, ~{est.format_bytes(e.bytes)}",
+    ]
+    if e.too_large:
+        return lines, "Grid too large: use a larger voxel size"
+    return lines, ""
+
+
+class SURFACENET_PT_main(_SidebarPanel, bpy.types.Panel):
+    bl_label = "SurfaceNet"
+
+    def draw(self, context):
+        layout = self.layout
+        scene = context.scene
+        s = scene.surfacenet
+        st = context.window_manager.surfacenet
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+
+        col = layout.column()
+        col.prop(s, "volume_object", text="Volume")
+        col.prop(s, "voxel_size")
+        col.row().prop(s, "cube_size", expand=True)
+        col.prop(s, "use_selected_cameras")
+        lines, error = _grid_summary(scene)
+        box = layout.box()
+        bcol = box.column(align=True)
+        for ln in lines:
+            bcol.label(text=ln)
+        if error:
+            bcol.label(text=error, icon="ERROR")
+
+        run = reconstruct.current_run()
+        if run is not None:
+            layout.progress(factor=st.progress, type="BAR", text=st.status or "Running…")
+            layout.operator("surfacenet.cancel", icon="CANCEL")
+        else:
+            row = layout.row()
+            row.scale_y = 1.4
+            row.operator("surfacenet.reconstruct", icon="OUTLINER_OB_POINTCLOUD")
+        if st.message:
+            mbox = layout.box()
+            for i, ln in enumerate(_wrap(st.message, 42)):
+                mbox.label(text=ln, icon=("ERROR" if st.message_is_error else "INFO") if i == 0 else "BLANK1")
+        layout.operator("surfacenet.import_dataset", icon="IMPORT")
+
+
+class SURFACENET_PT_settings(_SidebarPanel, bpy.types.Panel):
+    bl_label = "New Run Settings"
+    bl_parent_id = "SURFACENET_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        s = context.scene.surfacenet
+        _draw_params(layout, s)
+        layout.prop(s, "point_radius")
+        layout.prop(s, "replace_previous")
+
+
+def _draw_params(layout, s) -> None:
+    col = layout.column()
+    col.prop(s, "use_adaptive")
+    sub = col.column()
+    sub.active = not s.use_adaptive
+    sub.prop(s, "tau", slider=True)
+    sub = col.column()
+    sub.active = s.use_adaptive
+    sub.prop(s, "beta")
+    col.prop(s, "gamma", slider=True)
+    col.prop(s, "nv")
+
+
+class SURFACENET_PT_result(_SidebarPanel, bpy.types.Panel):
+    bl_label = "Result"
+    bl_parent_id = "SURFACENET_PT_main"
+
+    @classmethod
+    def poll(cls, context):
+        return result_object.is_result(context.active_object)
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        obj = context.active_object
+        s = obj.surfacenet
+        layout.label(text=obj.name, icon="OUTLINER_OB_POINTCLOUD")
+        _draw_params(layout, s)
+        if s.max_nv and s.nv > s.max_nv:
+            layout.label(text=f"N_v is at most {s.max_nv} here", icon="ERROR")
+        mod = result_object.points_modifier(obj)
+        if mod is not None and mod.node_group is not None:
+            ident = result_object.radius_identifier(mod.node_group)
+            layout.prop(mod, f'["{ident}"]', text="Point Radius")
+        if s.status:
+            layout.label(text=s.status, icon="INFO")
+        row = layout.row(align=True)
+        row.operator("surfacenet.refresh", icon="FILE_REFRESH")
+        row.operator("surfacenet.export_ply", icon="EXPORT")
+
+
+class SURFACENET_PT_camera(_SidebarPanel, bpy.types.Panel):
+    bl_label = "Active Camera"
+    bl_parent_id = "SURFACENET_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == "CAMERA"
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.active_object
+        layout.prop(obj, "surfacenet_image", text="Photo")
+        img = scene_reader.reference_image(obj)
+        if img is None:
+            layout.label(text="No photo: add a background image", icon="ERROR")
+        elif obj.surfacenet_image is None:
+            layout.label(text=f"Background image: {img.name}", icon="IMAGE_DATA")
+        if obj.data.type != "PERSP":
+            layout.label(text="Not a perspective camera", icon="ERROR")
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width) or [""]
+
+
+classes = (SURFACENET_PT_main, SURFACENET_PT_settings, SURFACENET_PT_result, SURFACENET_PT_camera)
