@@ -30,8 +30,8 @@ class PairRule:
     """Angle of the highest score."""
     angle_sigma: float = 12.0
     """Width of the bell on the angle."""
-    min_coverage: float = 0.5
-    """Fraction of the cube's 9 test points a view must see."""
+    min_coverage: float = 0.25
+    """Fraction of the cube's test points (a 4×4×4 lattice) a view must see."""
     max_pairs_per_view: int = 2
     """Most pairs of one cube that may share a view."""
 
@@ -102,7 +102,10 @@ def select_pairs(coverage: np.ndarray, angles: np.ndarray, nv: int, rule: PairRu
 
 
 def cube_test_points(cube_origins: np.ndarray, origin: np.ndarray, voxel_size: float, s: int) -> np.ndarray:
-    """(C, 3) cube origins → (C, 9, 3) world corners and centre of each cube's core."""
-    corners = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)] + [[0.5, 0.5, 0.5]], float)
+    """(C, 3) cube origins → (C, 65, 3) world points: a 4×4×4 lattice spanning the cube,
+    then its centre (last, used for the pair angles)."""
+    f = (np.arange(4) + 0.5) / 4
+    lattice = np.stack(np.meshgrid(f, f, f, indexing="ij"), -1).reshape(-1, 3)
+    pts = np.vstack([lattice, [[0.5, 0.5, 0.5]]])
     lo = origin + cube_origins * voxel_size
-    return lo[:, None, :] + corners[None] * (s - 1) * voxel_size
+    return lo[:, None, :] + pts[None] * (s - 1) * voxel_size

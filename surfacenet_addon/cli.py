@@ -1,0 +1,169 @@
+"""Command line: `python -m surfacenet_addon {reconstruct,evaluate,train,bench}`."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+from .errors import Cancelled, SurfaceNetError
+
+
+def _progress_bar(stream=sys.stderr):
+    """A one-line progress bar with an ETA on stderr (only redrawn when a TTY or every 10 %)."""
+    state = {"stage": None, "t0": 0.0, "last_pct": -1}
+
+    def show(stage, done, total):
+        now = time.monotonic()
+        if stage != state["stage"]:
+            state.update(stage=stage, t0=now, last_pct=-1)
+        pct = int(100 * done / max(total, 1))
+        if not stream.isatty() and pct // 10 == state["last_pct"] // 10 and done < total:
+            return
+        state["last_pct"] = pct
+        el = now - state["t0"]
+        eta = el / done * (total - done) if done else 0.0
+        bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
+        end = "\n" if done >= total or not stream.isatty() else "\r"
+        stream.write(f"{stage:8s} [{bar}] {done}/{total} cubes  {el:6.1f}s elapsed  ETA {eta:6.1f}s{end}")
+        stream.flush()
+
+    return show
+
+
+def _floats(n):
+    def parse(s):
+        return [float(x) for x in s]
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m surfacenet_addon", description="SurfaceNet multi-view stereo")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("reconstruct", help="reconstruct points from calibrated views")
+    r.add_argument("dataset", help="par / transforms / job file, or a DTU or Strecha folder")
+    r.add_argument("--format", choices=["middlebury", "dtu", "nerf", "strecha", "json"], default=None,
+                   help="dataset format (guessed when left out)")
+    r.add_argument("--bbox", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="volume (default: the dataset's own box, if it has one)")
+    r.add_argument("--voxel-size", type=float, help="voxel edge in scene units")
+    r.add_argument("--out", default="points.ply", help="output PLY")
+    r.add_argument("--cache", help="result cache (default: next to --out, .npz)")
+    r.add_argument("--report", help="write the run's summary as JSON here")
+    r.add_argument("--cube-size", type=int, default=32)
+    r.add_argument("--tau", type=float, default=0.7)
+    r.add_argument("--gamma", type=float, default=0.8)
+    r.add_argument("--beta", type=float, default=None, help="adaptive threshold trade-off (enables it)")
+    r.add_argument("--adaptive", action="store_true", help="adaptive threshold with beta = 6")
+    r.add_argument("--nv", type=int, default=5, help="view pairs per cube")
+    r.add_argument("--device", default="auto")
+    r.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"])
+    r.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
+    r.add_argument("--views", default=None, help="comma-separated view names to use")
+    r.add_argument("--threads", type=int, default=None)
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    e = sub.add_parser("evaluate", help="DTU-style accuracy and completeness against reference points")
+    e.add_argument("points", help="reconstructed PLY")
+    e.add_argument("--reference", required=True, help="reference PLY or .npy of points")
+    e.add_argument("--voxel-size", type=float, required=True)
+    e.add_argument("--spacing", type=float, default=None, help="thinning spacing (default: half a voxel)")
+    e.add_argument("--cap", type=float, default=None, help="outlier cap (default: 50 voxels)")
+
+    sub.add_parser("train", help="train SurfaceNet (see --help after 'train')", add_help=False)
+    sub.add_parser("bench", help="benchmarks (see --help after 'bench')", add_help=False)
+    return p
+
+
+def cmd_reconstruct(a) -> int:
+    from .datasets import load_dataset
+    from .job import Job, Params
+    from .pipeline import RunOptions, reconstruct, write_outputs
+
+    ds = load_dataset(a.dataset, a.format)
+    cams = ds.cameras
+    if a.views:
+        want = [v.strip() for v in a.views.split(",") if v.strip()]
+        by_name = {c.name: c for c in cams}
+        missing = [v for v in want if v not in by_name]
+        if missing:
+            raise SurfaceNetError(f"views not in the dataset: {', '.join(missing)}")
+        cams = [by_name[v] for v in want]
+    bbox = a.bbox if a.bbox is not None else ds.bbox
+    if bbox is None:
+        raise SurfaceNetError("this dataset has no bounding box of its own: give one with --bbox")
+    voxel = a.voxel_size or ds.voxel_size_hint
+    if voxel is None:
+        raise SurfaceNetError("give the voxel size with --voxel-size")
+    beta = a.beta if a.beta is not None else (6.0 if a.adaptive else None)
+    out = os.path.abspath(a.out)
+    cache = os.path.abspath(a.cache) if a.cache else os.path.splitext(out)[0] + ".npz"
+    report = os.path.abspath(a.report) if a.report else os.path.splitext(out)[0] + ".report.json"
+    job = Job(
+        cameras=cams, bbox=bbox, voxel_size=voxel, cube_size=a.cube_size,
+        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv),
+        device=a.device, weights=a.weights,
+        outputs={"ply": out, "cache": cache, "report": report},
+    )
+    rec = reconstruct(
+        job,
+        RunOptions(precision=a.precision, threads=a.threads),
+        progress=None if a.quiet else _progress_bar(),
+        log=None if a.quiet else (lambda m: print(m, file=sys.stderr)),
+    )
+    paths = write_outputs(job, rec)
+    rep = rec.report
+    if not a.quiet:
+        secs = rep["seconds"]
+        print(
+            f"{rep['points']:,} points from {rep['cubes_processed']} cubes ({rep['view_pairs']} view pairs) "
+            f"in {secs['total']:.1f} s on {rep['device']} ({rep['precision']})",
+            file=sys.stderr,
+        )
+        print("time per stage: " + ", ".join(f"{k} {v:.2f}s" for k, v in secs.items() if k != "total"), file=sys.stderr)
+        print(f"wrote {paths['ply']}", file=sys.stderr)
+    if not a.report and os.path.exists(report):
+        pass  # the report sits next to the PLY; --report only chooses another place
+    return 0
+
+
+def cmd_evaluate(a) -> int:
+    from .evaluation import evaluate_points, load_reference
+    from .ply import read_ply
+
+    pts = read_ply(a.points)[0]
+    ref = load_reference(a.reference)
+    res = evaluate_points(pts, ref, a.voxel_size, spacing=a.spacing, cap=a.cap)
+    print(json.dumps(res, indent=1))
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] == "train":
+        from .training.train import main as train_main
+
+        return train_main(argv[1:])
+    if argv and argv[0] == "bench":
+        from .bench import main as bench_main
+
+        return bench_main(argv[1:])
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "reconstruct":
+            return cmd_reconstruct(args)
+        if args.command == "evaluate":
+            return cmd_evaluate(args)
+    except Cancelled:
+        print("cancelled", file=sys.stderr)
+        return 3
+    except SurfaceNetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: nothing was written", file=sys.stderr)
+        return 3
+    return 1

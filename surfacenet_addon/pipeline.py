@@ -1,0 +1,327 @@
+"""One reconstruction, from a Job to a result cache and points.
+
+Stages (each timed for the report): load images and check the job; tile the volume and
+choose view pairs per cube; for batches of cubes build colored voxel cubes and run
+SurfaceNet on every pair; keep each cube's candidate voxels with their per-pair
+probabilities (the result cache); extract the surface with the job's τ, γ, β, N_v; write.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from . import colored_voxel_cube as cvc_mod
+from .errors import Cancelled, InputError, ResourceError
+from .images import load_image
+from .job import Job
+from .result_cache import ResultCache, save_cache
+from .runtime import choose_runtime, set_threads
+from .surface_extraction import extract_surface
+from .ply import write_ply
+from .view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
+from .volume import core_mask, cube_margin, make_grid, tile_cubes
+from .weights import load_weights
+
+#: Voxels whose fused probability stays below this for every N_v are dropped before the
+#: cache (the authors' floor); τ sliders start above it.
+CANDIDATE_FLOOR = 0.46
+
+
+@dataclass
+class RunOptions:
+    """How the pipeline runs (not what it computes)."""
+
+    precision: str = "auto"
+    """auto | fp32 | bf16 | fp16."""
+    cubes_per_batch: int = 4
+    """Cubes whose CVCs are built together; the network sees cubes_per_batch · N_v pairs."""
+    net_batch: int = 8
+    """Pairs per network call."""
+    threads: int | None = None
+    """Torch intra-op threads (None: all cores)."""
+    pair_rule: PairRule = field(default_factory=PairRule)
+    memory_budget: float | None = None
+    """Bytes the run may use; None: half of the available memory."""
+
+
+@dataclass
+class Reconstruction:
+    cache: ResultCache
+    surface: object
+    report: dict
+
+
+def _available_memory() -> float:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 8e9
+
+
+def estimate_memory(num_cubes: int, s: int, nv: int, image_bytes: float) -> float:
+    """Worst-case bytes of a run: the decoded images, the network's working set, and the
+    cache if every cube seen by two views held a surface a few voxels thick."""
+    per_candidate = 12 + 4 + 1 + 2 * nv + 8 * nv + 3
+    candidates = num_cubes * s * s * 4
+    network = 2e9 if s >= 64 else 1e9
+    return image_bytes + network + candidates * per_candidate * 2
+
+
+def _load_views(job: Job):
+    images = []
+    for cam in job.cameras:
+        if not cam.image_path:
+            raise InputError(f"camera {cam.name!r} has no image")
+        images.append(load_image(cam.image_path, expected_size=(cam.width, cam.height)))
+    return images
+
+
+def plan_cubes(job: Job, rule: PairRule):
+    """Tile the volume and choose view pairs. Returns grid, cube origins (C, 3), pairs
+    (C, nv, 2), weights (C, nv) for the cubes that at least one pair sees, and counts."""
+    grid = make_grid(job.bbox, job.voxel_size)
+    s = job.cube_size
+    if s % 4:
+        raise InputError(f"cube size must be a multiple of 4, got {s}")
+    origins = tile_cubes(grid, s)
+    K = np.stack([c.K for c in job.cameras])
+    R = np.stack([c.R for c in job.cameras])
+    t = np.stack([c.t for c in job.cameras])
+    sizes = np.array([[c.width, c.height] for c in job.cameras], float)
+    cam_centers = np.stack([c.center for c in job.cameras])
+    nv = job.params.nv
+    pts = cube_test_points(origins, grid.origin, grid.voxel_size, s)
+    cov_all = np.zeros((len(origins), len(job.cameras)))
+    pairs_all = np.full((len(origins), nv, 2), -1, np.int16)
+    weights_all = np.zeros((len(origins), nv), np.float32)
+    chunk = 2048
+    for a in range(0, len(origins), chunk):
+        sl = slice(a, a + chunk)
+        cov = view_coverage(pts[sl], K, R, t, sizes)
+        ang = pair_angles(pts[sl, -1], cam_centers)
+        cov_all[sl] = cov
+        pairs_all[sl], weights_all[sl], _ = select_pairs(cov, ang, nv, rule)
+    blind = [c.name for v, c in enumerate(job.cameras) if cov_all[:, v].max() == 0]
+    if len(blind) == len(job.cameras):
+        raise InputError("no camera sees the volume: check the box and the cameras")
+    if blind:
+        raise InputError(
+            f"camera{'s' if len(blind) > 1 else ''} {', '.join(repr(b) for b in blind)} "
+            "do{} not see the volume; leave {} out (--views) or enlarge the box".format(
+                "" if len(blind) > 1 else "es", "them" if len(blind) > 1 else "it"
+            )
+        )
+    seen = weights_all.sum(1) > 0
+    if not seen.any():
+        raise InputError("no two cameras see a common part of the volume (fewer than two usable views)")
+    counts = {"cubes_in_volume": int(len(origins)), "cubes_unseen": int((~seen).sum())}
+    return grid, origins[seen], pairs_all[seen], weights_all[seen], counts
+
+
+def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
+    """Run a job. progress(stage, done, total), log(message) and cancel() → bool are optional
+    callbacks; cancel returning True stops the run with Cancelled before anything is written."""
+    options = options or RunOptions()
+    progress = progress or (lambda *a: None)
+    log = log or (lambda m: None)
+    cancel = cancel or (lambda: False)
+    t_start = time.perf_counter()
+    timings = {}
+
+    def lap(name, t0):
+        timings[name] = round(timings.get(name, 0.0) + time.perf_counter() - t0, 3)
+
+    job.params.validate()
+    if len(job.cameras) < 2:
+        raise InputError(f"at least two views are needed, the job has {len(job.cameras)}")
+    names = [c.name for c in job.cameras]
+    if len(set(names)) != len(names):
+        raise InputError("camera names must be unique")
+
+    t0 = time.perf_counter()
+    grid, origins, pairs, weights, counts = plan_cubes(job, options.pair_rule)
+    s, nv = job.cube_size, job.params.nv
+    image_bytes = sum(c.width * c.height * 3 * 4 for c in job.cameras)
+    need = estimate_memory(len(origins), s, nv, image_bytes)
+    budget = options.memory_budget or 0.5 * _available_memory()
+    if need > budget:
+        raise ResourceError(
+            f"the job could need about {need / 1e9:.1f} GB ({len(origins):,} cubes of {s}³ voxels seen by two views), "
+            f"more than the {budget / 1e9:.1f} GB available: use a larger voxel size or a smaller volume"
+        )
+    lap("select", t0)
+    log(f"{counts['cubes_in_volume']} cubes in the volume, {len(origins)} seen by a view pair")
+
+    t0 = time.perf_counter()
+    threads = set_threads(options.threads)
+    runtime = choose_runtime(job.device, options.precision)
+    model, weights_meta = load_weights(job.weights, device="cpu")
+    model = runtime.prepare_model(model)
+    images = _load_views(job)
+    views = cvc_mod.ViewStack(
+        images,
+        np.stack([c.K for c in job.cameras]),
+        np.stack([c.R for c in job.cameras]),
+        np.stack([c.t for c in job.cameras]),
+        device=runtime.device,
+    )
+    del images
+    lap("load", t0)
+    if cancel():
+        raise Cancelled("cancelled")
+
+    margin = cube_margin(s)
+    chunks = {k: [] for k in ("coords", "cube", "core", "probs", "rays", "colors")}
+    n_cubes = len(origins)
+    step = options.cubes_per_batch
+    progress("network", 0, n_cubes)
+    for a in range(0, n_cubes, step):
+        if cancel():
+            raise Cancelled("cancelled")
+        b_idx = np.arange(a, min(a + step, n_cubes))
+        out = _process_batch(model, runtime, views, grid, origins[b_idx], pairs[b_idx], weights[b_idx], s, options, timings)
+        for i, c in enumerate(b_idx):
+            keep = out["candidate"][i]
+            if not keep.any():
+                continue
+            local = np.argwhere(keep)  # (m, 3) in cube
+            chunks["coords"].append((origins[c] + local).astype(np.int32))
+            chunks["cube"].append(np.full(len(local), c, np.int32))
+            chunks["core"].append(core_mask(origins[c], s, grid.shape)[keep])
+            chunks["probs"].append(out["probs"][i][:, keep].T.astype(np.float16))
+            chunks["rays"].append(out["rays"][i][:, keep].T.astype(np.int32))
+            chunks["colors"].append(out["colors"][i][keep])
+        progress("network", int(b_idx[-1]) + 1, n_cubes)
+
+    t0 = time.perf_counter()
+    P = nv
+
+    def cat(key, shape, dtype):
+        return np.concatenate(chunks[key]) if chunks[key] else np.zeros(shape, dtype)
+
+    cache = ResultCache(
+        version=1,
+        voxel_size=float(grid.voxel_size),
+        floor=float(CANDIDATE_FLOOR),
+        origin=grid.origin.astype(np.float64),
+        grid_shape=grid.shape.astype(np.int64),
+        cube_size=int(s),
+        cube_margin=int(margin),
+        cube_origins=origins.astype(np.int32),
+        cube_pairs=pairs.astype(np.int16),
+        cube_pair_weights=weights.astype(np.float32),
+        voxel_coords=cat("coords", (0, 3), np.int32),
+        voxel_cube=cat("cube", (0,), np.int32),
+        voxel_core=cat("core", (0,), bool),
+        voxel_pair_probs=cat("probs", (0, P), np.float16),
+        voxel_rays=cat("rays", (0, 2 * P), np.int32),
+        voxel_colors=cat("colors", (0, 3), np.uint8),
+        camera_names=np.array(names),
+    )
+    surface = extract_surface(cache, job.params)
+    lap("extract", t0)
+
+    report = {
+        **counts,
+        "cubes_rejected": 0,
+        "cubes_processed": int(n_cubes),
+        "view_pairs": int((weights > 0).sum()),
+        "candidate_voxels": int(len(cache.voxel_coords)),
+        "points": int(len(surface.points)),
+        "views": len(job.cameras),
+        "grid_shape": grid.shape.tolist(),
+        "voxel_size": grid.voxel_size,
+        "cube_size": s,
+        "params": {"tau": job.params.tau, "gamma": job.params.gamma, "beta": job.params.beta, "nv": nv},
+        **runtime.describe(),
+        "threads": threads,
+        "weights": job.weights or "shipped",
+        "weights_meta": weights_meta,
+        "seconds": timings,
+    }
+    report["seconds"]["total"] = round(time.perf_counter() - t_start, 3)
+    return Reconstruction(cache=cache, surface=surface, report=report)
+
+
+def _process_batch(model, runtime, views, grid, origins, pairs, weights, s, options, timings):
+    """Network predictions for a few cubes. Returns per cube: probs (P, s, s, s) per pair
+    slot, rays (2P, s, s, s) pixel ids per slot view, colors (s, s, s, 3) uint8, and the
+    candidate mask (s, s, s)."""
+    t0 = time.perf_counter()
+    B, P = pairs.shape[:2]
+    # One CVC per distinct (cube, view) of the batch.
+    samples = {}
+    for b in range(B):
+        for v in np.unique(pairs[b][pairs[b] >= 0]):
+            samples[(b, int(v))] = len(samples)
+    keys = list(samples)
+    sample_cube = torch.tensor([k[0] for k in keys])
+    sample_view = torch.tensor([k[1] for k in keys])
+    raw, valid, pixels = cvc_mod.build_grid_cvcs(
+        views, grid.origin, grid.voxel_size, torch.as_tensor(origins)[sample_cube], s, sample_view,
+        subtract_mean=False, return_pixels=True)
+    cvc = cvc_mod.subtract_cube_mean(raw, valid)
+    timings["cvc"] = timings.get("cvc", 0.0) + time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    slot_b, slot_k = np.nonzero(weights > 0)
+    first = torch.tensor([samples[(b, int(pairs[b, k, 0]))] for b, k in zip(slot_b, slot_k)], dtype=torch.long)
+    second = torch.tensor([samples[(b, int(pairs[b, k, 1]))] for b, k in zip(slot_b, slot_k)], dtype=torch.long)
+    probs = torch.zeros(B, P, s, s, s)
+    with torch.inference_mode(), runtime.autocast():
+        for a in range(0, len(first), options.net_batch):
+            sl = slice(a, a + options.net_batch)
+            x = runtime.prepare_input(cvc_mod.pair_input(cvc, first[sl], second[sl]))
+            y = model(x).float().cpu()[:, 0]
+            probs[slot_b[sl], slot_k[sl]] = y
+    timings["network"] = timings.get("network", 0.0) + time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    probs_np = probs.numpy()
+    w = weights[:, :, None, None, None]
+    fused_k = np.cumsum(probs_np * w, 1) / np.maximum(np.cumsum(w, 1), 1e-9)  # fused with the first k+1 pairs
+    fused_k = np.where(np.cumsum(w, 1) > 0, fused_k, 0)
+    candidate = fused_k.max(1) >= CANDIDATE_FLOOR
+
+    pix = pixels.cpu().numpy()
+    raw_np = raw.cpu().numpy()
+    val = valid.cpu().numpy()
+    rays = np.full((B, 2 * P, s, s, s), -1, np.int64)
+    colors = np.zeros((B, s, s, s, 3), np.uint8)
+    for b in range(B):
+        for k in range(P):
+            for side in range(2):
+                v = int(pairs[b, k, side])
+                if v >= 0:
+                    rays[b, 2 * k + side] = pix[samples[(b, v)]]
+        idx = [samples[key] for key in keys if key[0] == b]
+        cnt = val[idx].sum(0)
+        col = (raw_np[idx] * val[idx][:, None]).sum(0) / np.maximum(cnt, 1)
+        colors[b] = np.clip(col.transpose(1, 2, 3, 0) * 255 + 0.5, 0, 255).astype(np.uint8)
+    timings["gather"] = timings.get("gather", 0.0) + time.perf_counter() - t0
+    return {"probs": probs_np, "rays": rays, "colors": colors, "candidate": candidate}
+
+
+def write_outputs(job: Job, rec: Reconstruction) -> dict:
+    """Write PLY, cache and report atomically; returns their absolute paths."""
+    t0 = time.perf_counter()
+    paths = {k: os.path.abspath(job.output_path(k)) for k in ("ply", "cache", "report")}
+    for p in paths.values():
+        os.makedirs(os.path.dirname(p), exist_ok=True)
+    write_ply(paths["ply"], rec.surface.points, rec.surface.colors)
+    save_cache(rec.cache, paths["cache"])
+    rec.report["seconds"]["write"] = round(time.perf_counter() - t0, 3)
+    tmp = paths["report"] + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(rec.report, f, indent=1, default=float)
+    os.replace(tmp, paths["report"])
+    return paths
