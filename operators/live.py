@@ -2,8 +2,8 @@
 
 No network and no subprocess: the cache holds every candidate voxel with its per-pair
 probabilities, and `surface_extraction` (numpy only) turns it into points in Blender's own
-Python. Caches are memoised (the last few, keyed by path, size and mtime) so dragging a
-slider only re-runs the extraction.
+Python. Extractors on the last few caches are memoised (keyed by path, size and mtime) so
+dragging a slider only redoes what that parameter changes.
 """
 from __future__ import annotations
 
@@ -20,12 +20,14 @@ MEMO_SIZE = 2
 _memo: "OrderedDict[str, tuple[tuple, object]]" = OrderedDict()
 
 
-def load_cache(path: str):
-    """The ResultCache at path, from memory when the file has not changed.
+def extractor(path: str):
+    """A surface_extraction.Extractor on the cache at path, from memory when the file has
+    not changed (it keeps fused probabilities and votes between slider moves).
 
     InputError with a readable message when the file is gone or unreadable.
     """
     from ..surfacenet_addon.result_cache import load_cache as _load
+    from ..surfacenet_addon.surface_extraction import Extractor
 
     if not path:
         raise InputError("This object has no result cache: reconstruct again")
@@ -39,12 +41,17 @@ def load_cache(path: str):
     if hit is not None and hit[0] == key:
         _memo.move_to_end(path)
         return hit[1]
-    cache = _load(path)
-    _memo[path] = (key, cache)
+    ex = Extractor(_load(path))
+    _memo[path] = (key, ex)
     _memo.move_to_end(path)
     while len(_memo) > MEMO_SIZE:
         _memo.popitem(last=False)
-    return cache
+    return ex
+
+
+def load_cache(path: str):
+    """The ResultCache at path (memoised with its extractor)."""
+    return extractor(path).cache
 
 
 def forget(path: str | None = None) -> None:
@@ -65,12 +72,10 @@ def params_of(settings) -> Params:
     )
 
 
-def extract(cache, params: Params):
-    """SurfacePoints of the cache for params (surface_extraction.extract_surface)."""
-    from ..surfacenet_addon.surface_extraction import extract_surface
-
+def extract(ex, params: Params):
+    """SurfacePoints of an Extractor for params."""
     params.validate()
-    return extract_surface(cache, params)
+    return ex.extract(params)
 
 
 def refresh(obj) -> int:
@@ -82,12 +87,13 @@ def refresh(obj) -> int:
     if not result_object.is_result(obj):
         raise InputError(f"'{obj.name}' is not a SurfaceNet result")
     settings = obj.surfacenet
-    cache = load_cache(obj[result_object.CACHE_KEY])
+    ex = extractor(obj[result_object.CACHE_KEY])
+    cache = ex.cache
     params = params_of(settings)
     if params.nv > cache.n_pairs:
         raise InputError(f"N_v is at most {cache.n_pairs} for this result (the pairs its cache holds)")
     t0 = time.perf_counter()
-    surf = extract(cache, params)
+    surf = extract(ex, params)
     result_object.set_points(obj.data, surf.points, surf.colors)
     n = len(surf.points)
     settings.point_count = n

@@ -153,11 +153,12 @@ def finish_run(scene, prepared: PreparedRun, outcome: worker_run.Outcome, view_l
     cache_path = outcome.done.get("cache") or prepared.job.output_path("cache")
     if not os.path.isabs(cache_path):
         cache_path = os.path.join(prepared.job_dir, cache_path)
-    cache = live.load_cache(cache_path)
+    ex = live.extractor(cache_path)
+    cache = ex.cache
     params = prepared.options.params
     if params.nv > cache.n_pairs:
         params = Params(params.tau, params.gamma, params.beta, cache.n_pairs, params.adaptive_iterations)
-    surf = live.extract(cache, params)
+    surf = live.extract(ex, params)
     radius = prepared.options.radius or prepared.job.voxel_size / 2
     obj = result_object.make_result_object(
         scene, prepared.run_name, surf.points, surf.colors, cache_path, prepared.job_dir, radius=radius,

@@ -71,7 +71,8 @@ def points_material():
     if mat is not None:
         return mat
     mat = bpy.data.materials.new(MATERIAL_NAME)
-    mat.use_nodes = True
+    if mat.node_tree is None:  # Blender < 5.0 makes node trees on request
+        mat.use_nodes = True
     nt = mat.node_tree
     bsdf = next((n for n in nt.nodes if n.type == "BSDF_PRINCIPLED"), None)
     if bsdf is None:
@@ -143,7 +144,7 @@ def set_radius(obj, radius: float) -> None:
 
 
 def unique_object_name(base: str) -> str:
-    """base, or base.001-style variants not yet used by an object or mesh."""
+    """base, or base_2, base_3, … : a name no object or mesh has yet."""
     if base not in bpy.data.objects and base not in bpy.data.meshes:
         return base
     i = 2

@@ -1,0 +1,180 @@
+"""Reconstruct → point object → live tweaks → export, and cancel, with a fake worker that
+follows the protocol (tests/blender/fake_worker.py) and writes a synthetic result cache.
+The same flows run on the real worker in test_full_run.py."""
+import os
+import sys
+import time
+
+import bpy
+import numpy as np
+import pytest
+
+from blender_helpers import make_fake_backend, needs_extraction, needs_ply, process_alive, ring_scene
+
+
+def _expected_count(addon, path, **params):
+    from importlib import import_module
+
+    pkg = addon.__name__ + ".surfacenet_addon"
+    load_cache = import_module(pkg + ".result_cache").load_cache
+    extract_surface = import_module(pkg + ".surface_extraction").extract_surface
+    Params = import_module(pkg + ".job").Params
+    return len(extract_surface(load_cache(path), Params(**params)).points)
+
+
+@pytest.fixture
+def fake_result(empty_scene, addon, prefs, tmp_path):
+    ring_scene(empty_scene, tmp_path, n=4)
+    prefs.backend_python = make_fake_backend(tmp_path, "done")
+    assert bpy.ops.surfacenet.reconstruct() == {"FINISHED"}
+    objs = addon.operators.result_object.result_objects(empty_scene)
+    assert len(objs) == 1
+    return objs[0]
+
+
+@needs_extraction
+def test_result_object(fake_result, addon):
+    obj = fake_result
+    ro = addon.operators.result_object
+    path = obj[ro.CACHE_KEY]
+    assert os.path.isfile(path)
+    assert obj.name.startswith("SurfaceNet_")
+    n = len(obj.data.vertices)
+    assert n > 10 and n == obj.surfacenet.point_count
+    assert n == _expected_count(addon, path, tau=0.7, gamma=0.8, nv=2)  # the cache holds 2 pairs
+    col = obj.data.color_attributes["Col"]
+    assert (col.domain, col.data_type) == ("POINT", "BYTE_COLOR")
+    mod = obj.modifiers["SurfaceNet Points"]
+    assert mod.type == "NODES" and mod.node_group.name == "SurfaceNet Points"
+    assert any(n.bl_idname == "GeometryNodeMeshToPoints" for n in mod.node_group.nodes)
+    assert ro.get_radius(obj) == pytest.approx(0.025)  # half the 0.05 voxel
+    assert bpy.context.view_layer.objects.active == obj
+    # the modifier turns the vertices into as many points
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    assert len(ev.evaluated_geometry().pointcloud.points) == n
+    assert "torch" not in sys.modules
+
+
+@needs_extraction
+def test_live_tau_gamma_nv(fake_result, addon):
+    obj = fake_result
+    path = obj["surfacenet_cache"]
+    s = obj.surfacenet
+    counts = {}
+    for tau, gamma, nv in ((0.5, 0.0, 2), (0.9, 0.0, 2), (0.9, 0.8, 2), (0.6, 0.5, 1)):
+        s.tau, s.gamma, s.nv = tau, gamma, nv
+        want = _expected_count(addon, path, tau=tau, gamma=gamma, nv=nv)
+        assert len(obj.data.vertices) == want == s.point_count, (tau, gamma, nv)
+        counts[(tau, gamma, nv)] = want
+    assert counts[(0.5, 0.0, 2)] > counts[(0.9, 0.0, 2)] > counts[(0.9, 0.8, 2)]
+    s.use_adaptive = True
+    s.beta = 6.0
+    assert len(obj.data.vertices) == _expected_count(addon, path, tau=0.6, gamma=0.5, nv=1, beta=6.0)
+    # N_v beyond the cache's pairs: a message, the points stay
+    n = len(obj.data.vertices)
+    s.nv = 5
+    assert "at most 2" in s.status and len(obj.data.vertices) == n
+
+
+@needs_extraction
+def test_cache_gone(fake_result, addon):
+    obj = fake_result
+    path = obj["surfacenet_cache"]
+    n = len(obj.data.vertices)
+    os.remove(path)
+    obj.surfacenet.tau = 0.5
+    assert "cache is gone" in obj.surfacenet.status
+    assert len(obj.data.vertices) == n
+    with pytest.raises(RuntimeError, match="cache is gone"):
+        bpy.ops.surfacenet.refresh()
+
+
+@needs_extraction
+def test_earlier_results_kept_unless_replace(fake_result, empty_scene, addon):
+    ro = addon.operators.result_object
+    assert bpy.ops.surfacenet.reconstruct() == {"FINISHED"}
+    names = sorted(o.name for o in ro.result_objects(empty_scene))
+    assert len(names) == 2 and len({o["surfacenet_cache"] for o in ro.result_objects(empty_scene)}) == 2
+    empty_scene.surfacenet.replace_previous = True
+    assert bpy.ops.surfacenet.reconstruct() == {"FINISHED"}
+    results = ro.result_objects(empty_scene)
+    assert len(results) == 1 and results[0].name not in names[:1]
+
+
+@needs_extraction
+@needs_ply
+def test_export_ply(fake_result, addon, tmp_path):
+    from importlib import import_module
+
+    read_ply = import_module(addon.__name__ + ".surfacenet_addon.ply").read_ply
+    out = str(tmp_path / "out.ply")
+    assert bpy.ops.surfacenet.export_ply(filepath=out) == {"FINISHED"}
+    pts, cols, _normals = read_ply(out)
+    want_pts, want_cols = addon.operators.result_object.get_points(fake_result.data)
+    np.testing.assert_allclose(pts, want_pts, atol=1e-6)
+    np.testing.assert_array_equal(cols, want_cols)
+
+
+def _start(scene, addon, prefs, tmp_path, mode):
+    rc = addon.operators.reconstruct
+    prefs.backend_python = make_fake_backend(tmp_path, mode)
+    cfg = addon.operators.preferences.backend_config(bpy.context)
+    prepared = rc.prepare_job(scene, rc.options_from_scene(scene), cfg)
+    run = rc.start_run(prepared, cfg)
+    return prepared, run
+
+
+def _pids(job_dir):
+    out = []
+    for name in ("fake_worker.pid", "child.pid"):
+        for _ in range(100):
+            p = os.path.join(job_dir, name)
+            if os.path.exists(p) and open(p).read().strip():
+                out.append(int(open(p).read()))
+                break
+            time.sleep(0.05)
+    return out
+
+
+@pytest.mark.parametrize("mode", ["slow", "stubborn"])
+def test_cancel_leaves_no_process(empty_scene, addon, prefs, tmp_path, monkeypatch, mode):
+    """The panel's Cancel: JOB_DIR/cancel, then SIGTERM and SIGKILL to the worker's group."""
+    wr = addon.operators.worker_run
+    monkeypatch.setattr(wr, "CANCEL_GRACE_S", 0.5)
+    monkeypatch.setattr(wr, "KILL_GRACE_S", 0.5)
+    ring_scene(empty_scene, tmp_path)
+    prepared, run = _start(empty_scene, addon, prefs, tmp_path, mode)
+    pids = _pids(prepared.job_dir)
+    assert len(pids) == 2 and all(process_alive(p) for p in pids)
+    t0 = time.monotonic()
+    while run.fraction < 0.13 and time.monotonic() - t0 < 20:  # the network stage started
+        run.poll()
+        time.sleep(0.05)
+    assert "Running SurfaceNet" in run.status_text()
+    run.cancel()
+    t0 = time.monotonic()
+    while not run.finished and time.monotonic() - t0 < 20:
+        run.poll()  # what the modal timer does
+        time.sleep(0.05)
+    assert run.finished
+    assert run.outcome().status == "cancelled"
+    time.sleep(0.2)
+    assert not any(process_alive(p) for p in pids), pids
+    assert not wr._ACTIVE
+    before = len(bpy.data.objects)
+    with pytest.raises(addon.surfacenet_addon.errors.Cancelled):
+        addon.operators.reconstruct.finish_run(empty_scene, prepared, run.outcome())
+    assert len(bpy.data.objects) == before
+
+
+def test_unregister_kills_running_worker(empty_scene, addon, prefs, tmp_path):
+    import addon_utils
+
+    from blender_helpers import ADDON
+
+    ring_scene(empty_scene, tmp_path)
+    prepared, run = _start(empty_scene, addon, prefs, tmp_path, "slow")
+    pids = _pids(prepared.job_dir)
+    addon_utils.disable(ADDON, default_set=True)
+    time.sleep(0.3)
+    assert not any(process_alive(p) for p in pids)
