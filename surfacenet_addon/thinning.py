@@ -20,10 +20,13 @@ Decisions this module fixes (the paper leaves them open):
 - Only the cache's candidates take part. Voxels below the cache's floor are missing from
   it; for τ ≥ floor that changes nothing (they could never win a ray against a voxel > τ).
 
-Everything is vectorised: one sort per ray column (at most 2·N_v of them), no Python loop
-over cubes or voxels. numpy only: Blender's Python imports this module too.
+Everything is vectorised, with no Python loop over cubes or voxels: the rows of each ray
+column are sorted into rays once per cache (ray_groups); each N_v then takes a segmented
+maximum per column (pooled_votes, at most 2·N_v columns). numpy only: Blender's Python imports this module too.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -49,16 +52,94 @@ def cube_views(cube_pairs: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray]
     return first, first.sum(axis=1).astype(np.int32)
 
 
-def _descending_rank(probs: np.ndarray) -> np.ndarray:
-    """Rank of each row when sorted by probability descending, then row ascending."""
+@dataclass
+class RayGroups:
+    """The rays of a cache, grouped once: they depend on neither the probabilities nor N_v.
+
+    For ray column j (view cube_pairs[c, j // 2, j % 2]), the rows that take part in
+    pooling are those whose cube holds that view first at column j and whose pixel there is
+    not −1. They are sorted by (cube, pixel), rows ascending within a ray, so each ray is
+    one contiguous segment. (Whether column j holds a cube's view first does not depend on
+    N_v: only earlier columns count.)
+    """
+
+    rows: list
+    """Per column: (E_j,) rows, segment after segment."""
+    starts: list
+    """Per column: (G_j,) offset of each ray's segment in rows[j]."""
+    sizes: list
+    """Per column: (G_j,) number of rows on each ray."""
+    cube_pairs: np.ndarray
+    """(C, P, 2) the view pairs the groups were built from."""
+
+
+def ray_groups(
+    voxel_cube: np.ndarray,
+    voxel_rays: np.ndarray,
+    cube_pairs: np.ndarray,
+    *,
+    _force_stable: bool = False,
+) -> RayGroups:
+    """Group the rows of every ray column by (cube, pixel); see RayGroups.
+
+    voxel_cube: (M,) cube of each row; voxel_rays: (M, 2P) pixel index per ray column
+    (−1: outside that image); cube_pairs: (C, P, 2), −1 padding (set slots that should not
+    count, e.g. of weight 0, to −1 before calling).
+    """
+    cube_pairs = np.asarray(cube_pairs)
+    voxel_cube = np.asarray(voxel_cube).astype(np.int64, copy=False)
+    voxel_rays = np.asarray(voxel_rays)
+    C, P = cube_pairs.shape[:2]
+    M = voxel_cube.shape[0]
+    first, _ = cube_views(cube_pairs, P)
+    idx = np.int32 if M < 2**31 else np.int64
+    row_bits = max(M - 1, 1).bit_length()
+    out = RayGroups([], [], [], cube_pairs)
+    first_rows = first[voxel_cube] if M else np.zeros((0, 2 * P), dtype=bool)
+    for j in range(2 * P):
+        rows = np.flatnonzero(first_rows[:, j] & (voxel_rays[:, j] >= 0))
+        if rows.size == 0:
+            out.rows.append(np.zeros(0, idx))
+            out.starts.append(np.zeros(0, idx))
+            out.sizes.append(np.zeros(0, idx))
+            continue
+        ray = voxel_rays[rows, j].astype(np.int64)
+        key = voxel_cube[rows] * (int(ray.max()) + 1) + ray
+        if not _force_stable and int(key.max()) < (1 << (63 - row_bits)):
+            order = np.argsort((key << row_bits) | rows)  # unique keys: rows stay ascending per ray
+        else:
+            order = np.argsort(key, kind="stable")
+        rows, key = rows[order], key[order]
+        head = np.ones(rows.size, dtype=bool)
+        head[1:] = key[1:] != key[:-1]
+        starts = np.flatnonzero(head)
+        out.rows.append(rows.astype(idx))
+        out.starts.append(starts.astype(idx))
+        out.sizes.append(np.diff(np.append(starts, rows.size)).astype(idx))
+    return out
+
+
+def pooled_votes(probs: np.ndarray, groups: RayGroups, nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """Ray-pooling votes for probabilities `probs` (M,) with the cube's first nv pairs.
+
+    Returns votes (M,) int32, the number of the cube's views whose ray this voxel wins, and
+    n_views (C,) int32. On each ray the most probable row wins (float32 comparison; ties go
+    to the lowest row).
+    """
     p = np.nan_to_num(np.asarray(probs, dtype=np.float32), nan=0.0)
-    p = np.maximum(p, np.float32(0))  # +0.0 and non-negative floats order like their bits
-    bits = p.view(np.int32).astype(np.int64)
-    key = ((0x7F800000 - bits) << 32) | np.arange(len(p), dtype=np.int64)
-    order = np.argsort(key)  # keys are unique, so any sort is deterministic
-    rank = np.empty(len(p), dtype=np.int64)
-    rank[order] = np.arange(len(p), dtype=np.int64)
-    return rank
+    _, n_views = cube_views(groups.cube_pairs, nv)
+    votes = np.zeros(p.shape[0], dtype=np.int32)
+    k = min(int(nv), groups.cube_pairs.shape[1])
+    for j in range(2 * k):
+        rows, starts, sizes = groups.rows[j], groups.starts[j], groups.sizes[j]
+        if rows.size == 0:
+            continue
+        pr = p[rows]
+        best = np.maximum.reduceat(pr, starts)
+        at_best = pr == np.repeat(best, sizes)
+        pos = np.where(at_best, np.arange(rows.size, dtype=rows.dtype), rows.size)
+        votes[rows[np.minimum.reduceat(pos, starts)]] += 1  # one winner per ray, rows distinct
+    return votes, n_views
 
 
 def ray_votes(
@@ -67,63 +148,13 @@ def ray_votes(
     voxel_rays: np.ndarray,
     cube_pairs: np.ndarray,
     nv: int,
-    *,
-    _force_lexsort: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Ray-pooling votes of every voxel.
+    """Ray-pooling votes of every voxel in one call: ray_groups, then pooled_votes.
 
-    probs: (M,) fused probability; voxel_cube: (M,) cube of each row; voxel_rays: (M, 2P)
-    pixel index per ray column (−1: outside that image); cube_pairs: (C, P, 2), −1 padding
-    (set slots that should not count, e.g. of weight 0, to −1 before calling).
-    Returns votes (M,) int32, the number of the cube's views whose ray this voxel wins, and
-    n_views (C,) int32.
+    probs: (M,) fused probability; the other arguments as for ray_groups.
+    Returns votes (M,) int32 and n_views (C,) int32.
     """
-    probs = np.asarray(probs)
-    voxel_cube = np.asarray(voxel_cube).astype(np.int64, copy=False)
-    voxel_rays = np.asarray(voxel_rays)
-    first, n_views = cube_views(cube_pairs, nv)
-    C = first.shape[0]
-    M = probs.shape[0]
-    votes = np.zeros(M, dtype=np.int32)
-    if M == 0 or C == 0:
-        return votes, n_views
-
-    # Rows grouped by cube, inside a cube by (p descending, row ascending): the local rank of
-    # a row is its place in that order, so a smaller local rank means a stronger voxel.
-    rank = _descending_rank(probs)
-    by_cube = np.argsort((voxel_cube << 32) | rank)
-    counts = np.bincount(voxel_cube, minlength=C)
-    start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-    local = np.empty(M, dtype=np.int64)
-    local[by_cube] = np.arange(M, dtype=np.int64) - start[voxel_cube[by_cube]]
-    rank_bits = max(int(counts.max()) - 1, 1).bit_length()
-
-    for j in range(first.shape[1]):
-        rows = np.flatnonzero(first[voxel_cube, j] & (voxel_rays[:, j] >= 0))
-        if rows.size == 0:
-            continue
-        ray = voxel_rays[rows, j].astype(np.int64)
-        cube = voxel_cube[rows]
-        npix = int(ray.max()) + 1
-        if not _force_lexsort and (C * npix) << rank_bits < (1 << 63):
-            # One int64 key per entry: (cube, pixel) in the high bits, local rank in the low
-            # ones. After a plain sort each ray's first entry is its winner.
-            key = ((cube * npix + ray) << rank_bits) | local[rows]
-            key.sort()
-            group = key >> rank_bits
-            head = np.ones(key.size, dtype=bool)
-            head[1:] = group[1:] != group[:-1]
-            win = key[head]
-            wcube = (win >> rank_bits) // npix
-            winners = by_cube[start[wcube] + (win & ((1 << rank_bits) - 1))]
-        else:  # keys too wide for 63 bits: same order by a (slower) lexicographic sort
-            order = np.lexsort((local[rows], ray, cube))
-            c_s, r_s = cube[order], ray[order]
-            head = np.ones(order.size, dtype=bool)
-            head[1:] = (c_s[1:] != c_s[:-1]) | (r_s[1:] != r_s[:-1])
-            winners = rows[order[head]]
-        votes[winners] += 1  # each row wins at most one ray per column
-    return votes, n_views
+    return pooled_votes(probs, ray_groups(voxel_cube, voxel_rays, cube_pairs), nv)
 
 
 def vote_fraction(votes: np.ndarray, n_views: np.ndarray, voxel_cube: np.ndarray) -> np.ndarray:

@@ -33,6 +33,9 @@ def synthetic_cache(
     outside: float = 0.05,
     width: int = 512,
     noise: float = 0.15,
+    peak: float = 1.0,
+    spread: float = 0.5,
+    pixels_per_voxel: float = 1.0,
 ) -> ResultCache:
     """A cache of len(cubes) lattice cubes of edge s around a height field.
 
@@ -41,6 +44,9 @@ def synthetic_cache(
     ties: quantise pair probabilities to this many levels (many exact ties), None: float16.
     pad: probability that a pair slot past the first is padding (−1, weight 0).
     outside: probability that a ray is −1 (outside that image).
+    spread: horizontal spread of the view directions (they look down along −z around it).
+    pixels_per_voxel: image scale of the orthographic views.
+    noise, peak: pair probability = peak · exp(−d² / 2) + N(0, noise²), clipped to [0, 1].
     """
     rng = np.random.default_rng(seed)
     stride = s - 2 * m
@@ -69,13 +75,13 @@ def synthetic_cache(
     # Orthographic views: pixel = (row, col) of the voxel centre projected on a random plane.
     basis = []
     for _ in range(V):
-        d = rng.normal(size=3)
+        d = np.append(rng.normal(0, spread, 2), 1.0)  # looking down on the height field
         d /= np.linalg.norm(d)
         e1 = np.cross(d, [0.3, 0.5, 0.8])
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(d, e1)
         basis.append(np.stack([e1, e2]))
-    basis = np.array(basis) * rng.uniform(0.7, 1.3, (V, 1, 1))
+    basis = np.array(basis) * rng.uniform(pixels_per_voxel * 0.8, pixels_per_voxel * 1.25, (V, 1, 1))
 
     local = np.stack(np.meshgrid(np.arange(s), np.arange(s), np.arange(s), indexing="ij"), -1).reshape(-1, 3)
     out = {k: [] for k in ("coords", "cube", "core", "probs", "rays")}
@@ -87,7 +93,7 @@ def synthetic_cache(
             sel &= rng.random(len(g)) < keep
         g, d, loc = g[sel], d[sel], local[sel]
         n = len(g)
-        base = np.exp(-(d**2) / 2.0)
+        base = peak * np.exp(-(d**2) / 2.0)
         probs = np.clip(base[:, None] + rng.normal(0, noise, (n, P)), 0, 1)
         if ties:
             probs = np.round(probs * ties) / ties

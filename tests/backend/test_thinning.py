@@ -9,7 +9,15 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from synthetic_cache import synthetic_cache  # noqa: E402
 
 from surfacenet_addon.fusion import fuse  # noqa: E402
-from surfacenet_addon.thinning import cube_views, ray_votes, surface_mask, thin, vote_fraction  # noqa: E402
+from surfacenet_addon.thinning import (  # noqa: E402
+    cube_views,
+    pooled_votes,
+    ray_groups,
+    ray_votes,
+    surface_mask,
+    thin,
+    vote_fraction,
+)
 
 
 def brute_votes(probs, voxel_cube, voxel_rays, cube_pairs, nv):
@@ -74,8 +82,8 @@ def test_votes_match_brute_force(seed, ties):
         np.testing.assert_array_equal(n_views, ref_n)
         np.testing.assert_array_equal(votes, ref_votes)
         assert votes.max() > 0
-        slow, _ = ray_votes(p, cache.voxel_cube, cache.voxel_rays, pairs, nv, _force_lexsort=True)
-        np.testing.assert_array_equal(slow, votes)
+        slow = ray_groups(cache.voxel_cube, cache.voxel_rays, pairs, _force_stable=True)
+        np.testing.assert_array_equal(pooled_votes(p, slow, nv)[0], votes)
 
 
 @pytest.mark.parametrize("seed", [5, 6])
