@@ -147,6 +147,7 @@ def start_run(prepared: PreparedRun, config: BackendConfig) -> worker_run.Worker
 def finish_run(scene, prepared: PreparedRun, outcome: worker_run.Outcome, view_layer=None):
     """Turn a finished run into a point object; SurfaceNetError (or Cancelled) otherwise."""
     if outcome.status == "cancelled":
+        shutil.rmtree(prepared.job_dir, ignore_errors=True)  # nothing in it is of use
         raise Cancelled("Reconstruction cancelled")
     if outcome.status != "done":
         raise SurfaceNetError(outcome.message)
@@ -217,15 +218,45 @@ def _redraw(context) -> None:
                 area.tag_redraw()
 
 
-def _print_progress(run: worker_run.WorkerRun, ev: dict) -> None:
-    kind = ev.get("event")
-    if kind == "progress":
-        sys.stderr.write(f"\rSurfaceNet: {run.fraction * 100:5.1f}%  {run.status_text():<60}")
-        sys.stderr.flush()
-    elif kind in ("log", "warning"):
-        sys.stderr.write(f"\nSurfaceNet {kind}: {ev.get('message', '')}\n")
-    elif kind in ("done", "cancelled", "error", "_exit"):
-        sys.stderr.write("\n" if kind == "_exit" else "")
+class ProgressPrinter:
+    """on_event for blocking runs: progress on stderr (one updating line on a terminal, a
+    line per stage change or every few seconds otherwise), logs and warnings as lines."""
+
+    def __init__(self, stream=None, every_s: float = 5.0, quiet: bool = False):
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every_s = every_s
+        self.quiet = quiet
+        self._last = (None, 0.0)
+        self._open_line = False
+
+    def _line(self, text: str) -> None:
+        if self._open_line:
+            self.stream.write("\n")
+            self._open_line = False
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def __call__(self, run: worker_run.WorkerRun, ev: dict) -> None:
+        kind = ev.get("event")
+        if kind == "progress" and not self.quiet:
+            text = f"SurfaceNet: {run.fraction * 100:5.1f}%  {run.status_text()}"
+            if self.tty:
+                self.stream.write("\r" + text.ljust(78))
+                self.stream.flush()
+                self._open_line = True
+            else:
+                now = time.monotonic()
+                if run.stage != self._last[0] or now - self._last[1] >= self.every_s:
+                    self._last = (run.stage, now)
+                    self._line(text)
+        elif kind == "log" and not self.quiet:
+            self._line(f"SurfaceNet: {ev.get('message', '')}")
+        elif kind == "warning":
+            self._line(f"SurfaceNet warning: {ev.get('message', '')}")
+        elif kind == "_exit" and self._open_line:
+            self.stream.write("\n")
+            self._open_line = False
 
 
 class SURFACENET_OT_reconstruct(bpy.types.Operator):
@@ -251,7 +282,7 @@ class SURFACENET_OT_reconstruct(bpy.types.Operator):
         scene = context.scene
         try:
             obj, prepared, outcome = run_blocking(scene, options_from_scene(scene), backend_config(context),
-                                                  context.selected_objects, _print_progress, context.view_layer)
+                                                  context.selected_objects, ProgressPrinter(), context.view_layer)
         except Cancelled as e:
             self._message(context, str(e), False)
             self.report({"WARNING"}, str(e))

@@ -1,0 +1,178 @@
+"""Reconstruct a .blend's scene without the UI.
+
+    blender --background scene.blend --python batch_reconstruct.py -- [options]
+    .venv/bin/python batch_reconstruct.py --blend scene.blend [options]   (the bpy module)
+
+The scene is read exactly as the Reconstruct button reads it (cameras with their background
+images, the Volume object); the worker runs in a subprocess and this script waits for it
+in a blocking loop, since Blender's timers never fire while a script holds the main thread.
+Progress goes to stderr. Exit codes: 0 done, 2 bad input or a backend failure (the message
+says which), 3 cancelled (Ctrl+C), 1 an internal error.
+
+Options --tau, --gamma, --beta/--adaptive, --nv, --voxel-size, --cube-size override the
+scene's SurfaceNet settings; --out writes the points as PLY, --save the .blend with the
+point object in it.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import os
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+EXIT_OK, EXIT_INTERNAL, EXIT_USER, EXIT_CANCELLED = 0, 1, 2, 3
+
+
+def script_args(argv: list[str]) -> list[str]:
+    """Our arguments: after '--' (Blender's convention), or after the script when the bpy
+    module runs it as a plain Python script."""
+    if "--" in argv:
+        return argv[argv.index("--") + 1:]
+    if argv and argv[0].endswith(".py"):
+        return argv[1:]
+    return []  # `blender --python batch_reconstruct.py` with no options of ours
+
+
+def parse_args(args: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="batch_reconstruct.py",
+        description="Reconstruct a Blender scene's Volume with SurfaceNet from its cameras' photos.",
+    )
+    p.add_argument("--blend", help="the .blend to open (with the bpy module; Blender opens it itself)")
+    p.add_argument("--scene", help="scene name (default: the file's active scene)")
+    p.add_argument("--volume", default=None, help="name of the volume object (default: the panel's choice, else 'Volume')")
+    p.add_argument("--voxel-size", type=float, help="voxel edge in scene units (default: the scene's setting)")
+    p.add_argument("--cube-size", type=int, choices=(32, 64), help="cube edge in voxels")
+    p.add_argument("--tau", type=float, help="probability threshold τ")
+    p.add_argument("--gamma", type=float, help="ray-pooling vote ratio γ in [0, 1]")
+    p.add_argument("--beta", type=float, help="adaptive threshold β (implies --adaptive)")
+    p.add_argument("--adaptive", action="store_true", help="use the adaptive threshold (β = 6 unless --beta)")
+    p.add_argument("--nv", type=int, help="view pairs fused per cube (N_v)")
+    p.add_argument("--selected-only", action="store_true", help="only the cameras selected in the file")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="where the network runs")
+    p.add_argument("--weights", help="a SurfaceNet weights file (default: the shipped weights)")
+    p.add_argument("--backend-python", help="a Python with torch, numpy and opencv")
+    p.add_argument("--cache-dir", help="folder for the job folder and result cache")
+    p.add_argument("--replace", action="store_true", help="delete earlier SurfaceNet results in the scene")
+    p.add_argument("--out", help="write the points to this PLY file")
+    p.add_argument("--save", help="save the .blend with the result object to this path")
+    p.add_argument("--quiet", action="store_true", help="no progress, only warnings and the result")
+    a = p.parse_args(args)
+    if a.voxel_size is not None and not a.voxel_size > 0:
+        p.error("--voxel-size must be positive")
+    return a
+
+
+def load_addon():
+    """The SurfaceNet add-on's package: the enabled extension if there is one, else this
+    folder loaded as the package 'surfacenet' and registered (so result objects get their
+    settings and the saved .blend keeps them)."""
+    import bpy
+
+    for name in bpy.context.preferences.addons.keys():
+        if name.startswith("bl_ext.") and name.endswith(".surfacenet") and name in sys.modules:
+            return sys.modules[name]
+    if "surfacenet" in sys.modules and hasattr(sys.modules["surfacenet"], "operators"):
+        return sys.modules["surfacenet"]
+    spec = importlib.util.spec_from_file_location(
+        "surfacenet", os.path.join(HERE, "__init__.py"), submodule_search_locations=[HERE]
+    )
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["surfacenet"] = mod
+    spec.loader.exec_module(mod)
+    mod.register()
+    return mod
+
+
+def fail(message: str, code: int) -> int:
+    sys.stderr.write(f"batch_reconstruct: error: {message}\n")
+    return code
+
+
+def run(args: argparse.Namespace) -> int:
+    import bpy
+
+    if args.blend:
+        if not os.path.isfile(args.blend):
+            return fail(f"no such .blend file: {args.blend}", EXIT_USER)
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
+    addon = load_addon()
+    rc = addon.operators.reconstruct
+    prefs = addon.operators.preferences
+    errors = addon.surfacenet_addon.errors
+    Params = addon.surfacenet_addon.job.Params
+
+    scene = bpy.data.scenes.get(args.scene) if args.scene else bpy.context.scene
+    if scene is None:
+        return fail(f"no scene named {args.scene!r}; scenes: {', '.join(s.name for s in bpy.data.scenes)}", EXIT_USER)
+    opts = rc.options_from_scene(scene)
+    if args.volume:
+        opts.volume, opts.volume_name = None, args.volume
+    if args.voxel_size is not None:
+        opts.voxel_size = args.voxel_size
+    if args.cube_size is not None:
+        opts.cube_size = args.cube_size
+    p = opts.params
+    beta = p.beta
+    if args.beta is not None:
+        beta = args.beta
+    elif args.adaptive:
+        beta = beta if beta is not None else 6.0
+    opts.params = Params(
+        tau=p.tau if args.tau is None else args.tau,
+        gamma=p.gamma if args.gamma is None else args.gamma,
+        beta=beta,
+        nv=p.nv if args.nv is None else args.nv,
+    )
+    opts.selected_only = opts.selected_only or args.selected_only
+    opts.replace = opts.replace or args.replace
+
+    cfg = prefs.backend_config(bpy.context)
+    if args.backend_python:
+        cfg.python = os.path.abspath(args.backend_python)
+    if args.device:
+        cfg.device = args.device
+    if args.weights:
+        cfg.weights = os.path.abspath(args.weights)
+    if args.cache_dir:
+        cfg.cache_dir = os.path.abspath(args.cache_dir)
+
+    layer = bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
+    selected = [o for o in scene.objects if o.select_get(view_layer=layer)]
+    printer = rc.ProgressPrinter(quiet=args.quiet)
+    try:
+        obj, prepared, outcome = rc.run_blocking(scene, opts, cfg, selected, printer, layer)
+    except errors.Cancelled as e:
+        return fail(str(e), EXIT_CANCELLED)
+    except errors.SurfaceNetError as e:
+        return fail(str(e), EXIT_USER)
+    for w in prepared.warnings + outcome.warnings:
+        sys.stderr.write(f"batch_reconstruct: warning: {w}\n")
+    n = len(obj.data.vertices)
+    sys.stderr.write(f"batch_reconstruct: {obj.name}: {n:,} points (job {prepared.job_dir})\n")
+    if args.out:
+        try:
+            addon.operators.export.export_ply(obj, os.path.abspath(args.out))
+        except OSError as e:
+            return fail(f"cannot write {args.out}: {e.strerror or e}", EXIT_USER)
+        sys.stderr.write(f"batch_reconstruct: wrote {args.out}\n")
+    if args.save:
+        path = os.path.abspath(args.save)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        bpy.ops.wm.save_as_mainfile(filepath=path, copy=False)
+        sys.stderr.write(f"batch_reconstruct: saved {args.save}\n")
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(script_args(sys.argv if argv is None else argv))
+    try:
+        return run(args)
+    except KeyboardInterrupt:
+        return fail("cancelled", EXIT_CANCELLED)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
