@@ -107,6 +107,17 @@ def project(points: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray):
     return uv, depth
 
 
+def pixel_ids(points: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int, height: int) -> np.ndarray:
+    """points: (N, 3) → (N,) int64 index v·W + u of the pixel each point projects into, −1 for
+    points behind the camera or outside the image. Points on the same pixel share a ray,
+    which is what ray pooling groups by."""
+    uv, depth = project(points, K, R, t)
+    ok = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+    u = np.clip(np.floor(uv[:, 0]), 0, width - 1).astype(np.int64)
+    v = np.clip(np.floor(uv[:, 1]), 0, height - 1).astype(np.int64)
+    return np.where(ok, v * width + u, -1)
+
+
 def validate_camera(cam: Camera) -> None:
     """Raise InputError for a camera the method cannot use, naming the camera."""
     for label, a in (("K", cam.K), ("R", cam.R), ("t", cam.t)):

@@ -64,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
     r.add_argument("--views", default=None, help="comma-separated view names to use")
     r.add_argument("--threads", type=int, default=None)
+    r.add_argument("--method", default="surfacenet", choices=["surfacenet", "photo-consistency"],
+                   help="photo-consistency: the classical baseline, for comparisons")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
     e = sub.add_parser("evaluate", help="DTU-style accuracy and completeness against reference points")
@@ -110,7 +112,7 @@ def cmd_reconstruct(a) -> int:
     )
     rec = reconstruct(
         job,
-        RunOptions(precision=a.precision, threads=a.threads),
+        RunOptions(precision=a.precision, threads=a.threads, method=a.method),
         progress=None if a.quiet else _progress_bar(),
         log=None if a.quiet else (lambda m: print(m, file=sys.stderr)),
     )

@@ -27,6 +27,8 @@ class ViewStack:
         ]
         self.sizes = torch.tensor([[im.shape[1], im.shape[0]] for im in images], dtype=torch.float64)
         self.K = torch.as_tensor(K, dtype=torch.float64, device=self.device)
+        if not torch.allclose(self.K[:, 2], torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64, device=self.device)):
+            raise ValueError("intrinsics must have (0, 0, 1) as last row")
         self.R = torch.as_tensor(R, dtype=torch.float64, device=self.device)
         self.t = torch.as_tensor(t, dtype=torch.float64, device=self.device)
 
@@ -43,17 +45,14 @@ def project_points(points: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: to
     return uv, depth
 
 
-def build_cvcs(views: ViewStack, centers: torch.Tensor, view_index: torch.Tensor, subtract_mean: bool = True,
-               return_pixels: bool = False):
+def build_cvcs(views: ViewStack, centers: torch.Tensor, view_index: torch.Tensor, subtract_mean: bool = True):
     """Colored voxel cubes for a batch of (cube, view) samples at arbitrary voxel centres
     (training rotates its cubes).
 
     centers: (B, s, s, s, 3) world voxel centres (float64) of each sample's cube;
     view_index: (B,) long, the view of each sample.
     Returns cvc (B, 3, s, s, s) float32 (mean colour of the valid voxels subtracted when
-    subtract_mean, else colours in [0, 1]) and valid (B, s, s, s) bool; with return_pixels
-    also pixels (B, s, s, s) int64, the index v·W + u of the pixel each voxel falls in
-    (−1 where invalid), which identifies the voxel's ray for ray pooling.
+    subtract_mean, else colours in [0, 1]) and valid (B, s, s, s) bool.
     """
     B = centers.shape[0]
     flat = centers.reshape(B, -1, 3).to(views.device, torch.float64)
@@ -61,11 +60,11 @@ def build_cvcs(views: ViewStack, centers: torch.Tensor, view_index: torch.Tensor
     def project(v, rows):
         return project_points(flat[rows].reshape(-1, 3), views.K[v], views.R[v], views.t[v])
 
-    return _sample_views(views, view_index, project, B, centers.shape[1:4], subtract_mean, return_pixels)
+    return _sample_views(views, view_index, project, B, centers.shape[1:4], subtract_mean)
 
 
 def build_grid_cvcs(views: ViewStack, origin, voxel_size: float, cube_origins: torch.Tensor, s: int,
-                    view_index: torch.Tensor, subtract_mean: bool = True, return_pixels: bool = False):
+                    view_index: torch.Tensor, subtract_mean: bool = True):
     """The same as build_cvcs(views, cube_centers(origin, voxel_size, cube_origins, s), ...)
     for axis-aligned grid cubes, but faster: projection is affine in the voxel index before
     the perspective divide, so K(R X + t) is built from three per-axis steps instead of a
@@ -78,39 +77,35 @@ def build_grid_cvcs(views: ViewStack, origin, voxel_size: float, cube_origins: t
 
     def project(v, rows):
         KR = views.K[v] @ views.R[v]
-        a = base[rows] @ KR.T + views.K[v] @ views.t[v]  # (b, 3) homogeneous pixel of voxel 0
-        ax = step[:, None] * KR[:, 0]  # (s, 3) per-step along x, y, z
-        ay = step[:, None] * KR[:, 1]
-        az = step[:, None] * KR[:, 2]
+        a = (base[rows] @ KR.T + views.K[v] @ views.t[v]).float()  # (b, 3) homogeneous pixel of voxel 0
+        ax, ay, az = ((step[:, None] * KR[:, i]).float() for i in range(3))  # (s, 3) steps along x, y, z
         uvw = a[:, None, None, None, :] + ax[None, :, None, None] + ay[None, None, :, None] + az[None, None, None, :]
         uvw = uvw.reshape(-1, 3)
-        z = views.R[v, 2]  # depth = R[2] · X + t[2], also affine
-        depth = (base[rows] @ z + views.t[v, 2])[:, None, None, None] + (step[:, None, None] * z[0] + step[None, :, None] * z[1] + step[None, None, :] * z[2])
-        depth = depth.reshape(-1)
-        # K's last row is (0, 0, 1), so uvw's third component is the depth itself.
-        uv = uvw[:, :2] / uvw[:, 2:].clamp_min(1e-12)
+        # K's last row is (0, 0, 1) (ViewStack checks it), so w is the depth along +z.
+        depth = uvw[:, 2]
+        uv = uvw[:, :2] / depth.clamp_min(1e-12).unsqueeze(1)
         return uv, depth
 
-    return _sample_views(views, view_index, project, B, torch.Size((s, s, s)), subtract_mean, return_pixels)
+    return _sample_views(views, view_index, project, B, torch.Size((s, s, s)), subtract_mean)
 
 
-def _sample_views(views, view_index, project, B, spatial, subtract_mean, return_pixels):
+def _sample_views(views, view_index, project, B, spatial, subtract_mean):
     """Shared sampling: project(v, rows) → uv (N, 2), depth (N,) for the samples `rows` of
     view v; each view's image is sampled once for all its samples."""
     n = spatial.numel()
     dev = views.device
     cvc = torch.zeros(B, 3, n, device=dev)
     valid = torch.zeros(B, n, dtype=torch.bool, device=dev)
-    pixels = torch.full((B, n), -1, dtype=torch.int64, device=dev) if return_pixels else None
     view_index = torch.as_tensor(view_index, device="cpu")
     for v in torch.unique(view_index).tolist():
         rows = (view_index == v).nonzero().squeeze(1).to(dev)
         uv, depth = project(v, rows)
+        uv, depth = uv.float(), depth.float()
         W, H = views.sizes[v].tolist()
         ok = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= W) & (uv[:, 1] >= 0) & (uv[:, 1] <= H)
         # grid_sample with align_corners=False maps -1 / +1 to the outer edges of the border
         # pixels, which is exactly our [0, W] × [0, H] image convention.
-        grid = torch.stack([uv[:, 0] * (2 / W) - 1, uv[:, 1] * (2 / H) - 1], -1).float()
+        grid = uv * torch.tensor([2 / W, 2 / H], device=dev) - 1
         grid.masked_fill_(~ok.unsqueeze(1), 0.0)
         col = F.grid_sample(
             views.images[v], grid.view(1, 1, -1, 2), mode="bilinear", padding_mode="border", align_corners=False
@@ -119,16 +114,10 @@ def _sample_views(views, view_index, project, B, spatial, subtract_mean, return_
         col = col.view(3, len(rows), n).permute(1, 0, 2) * okr.unsqueeze(1)
         cvc.index_copy_(0, rows, col)
         valid.index_copy_(0, rows, okr)
-        if return_pixels:
-            iu = uv[:, 0].floor().clamp(0, W - 1).long()
-            iv = uv[:, 1].floor().clamp(0, H - 1).long()
-            pixels.index_copy_(0, rows, torch.where(ok, iv * int(W) + iu, -1).view(len(rows), n))
     cvc = cvc.view(B, 3, *spatial)
     valid = valid.view(B, *spatial)
     if subtract_mean:
         cvc = subtract_cube_mean(cvc, valid)
-    if return_pixels:
-        return cvc, valid, pixels.view(B, *spatial)
     return cvc, valid
 
 

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from . import colored_voxel_cube as cvc_mod
+from .camera import pixel_ids
 from .errors import Cancelled, InputError, ResourceError
 from .images import load_image
 from .job import Job
@@ -47,6 +48,8 @@ class RunOptions:
     pair_rule: PairRule = field(default_factory=PairRule)
     memory_budget: float | None = None
     """Bytes the run may use; None: half of the available memory."""
+    method: str = "surfacenet"
+    """surfacenet, or photo-consistency (the classical baseline, for comparisons)."""
 
 
 @dataclass
@@ -164,7 +167,14 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     t0 = time.perf_counter()
     threads = set_threads(options.threads)
     runtime = choose_runtime(job.device, options.precision)
-    model, weights_meta = load_weights(job.weights, device="cpu")
+    if options.method == "photo-consistency":
+        from .photo_consistency import PhotoConsistency
+
+        model, weights_meta = PhotoConsistency(), {"method": "photo-consistency"}
+    elif options.method == "surfacenet":
+        model, weights_meta = load_weights(job.weights, device="cpu")
+    else:
+        raise InputError(f"unknown method {options.method!r} (surfacenet or photo-consistency)")
     model = runtime.prepare_model(model)
     images = _load_views(job)
     views = cvc_mod.ViewStack(
@@ -188,18 +198,17 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         if cancel():
             raise Cancelled("cancelled")
         b_idx = np.arange(a, min(a + step, n_cubes))
-        out = _process_batch(model, runtime, views, grid, origins[b_idx], pairs[b_idx], weights[b_idx], s, options, timings)
-        for i, c in enumerate(b_idx):
-            keep = out["candidate"][i]
-            if not keep.any():
+        for c, cand in zip(b_idx, _process_batch(model, runtime, views, grid, origins[b_idx], pairs[b_idx], weights[b_idx], s, options, timings)):
+            if cand is None:
                 continue
-            local = np.argwhere(keep)  # (m, 3) in cube
-            chunks["coords"].append((origins[c] + local).astype(np.int32))
+            local, probs, colors = cand
+            coords = (origins[c] + local).astype(np.int32)
+            chunks["coords"].append(coords)
             chunks["cube"].append(np.full(len(local), c, np.int32))
-            chunks["core"].append(core_mask(origins[c], s, grid.shape)[keep])
-            chunks["probs"].append(out["probs"][i][:, keep].T.astype(np.float16))
-            chunks["rays"].append(out["rays"][i][:, keep].T.astype(np.int32))
-            chunks["colors"].append(out["colors"][i][keep])
+            chunks["core"].append(core_mask(origins[c], s, grid.shape)[tuple(local.T)])
+            chunks["probs"].append(probs)
+            chunks["rays"].append(_rays(job.cameras, grid.centers(coords), pairs[c]))
+            chunks["colors"].append(colors)
         progress("network", int(b_idx[-1]) + 1, n_cubes)
 
     t0 = time.perf_counter()
@@ -244,6 +253,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         "params": {"tau": job.params.tau, "gamma": job.params.gamma, "beta": job.params.beta, "nv": nv},
         **runtime.describe(),
         "threads": threads,
+        "method": options.method,
         "weights": job.weights or "shipped",
         "weights_meta": weights_meta,
         "seconds": timings,
@@ -253,9 +263,9 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
 
 
 def _process_batch(model, runtime, views, grid, origins, pairs, weights, s, options, timings):
-    """Network predictions for a few cubes. Returns per cube: probs (P, s, s, s) per pair
-    slot, rays (2P, s, s, s) pixel ids per slot view, colors (s, s, s, 3) uint8, and the
-    candidate mask (s, s, s)."""
+    """Network predictions for a few cubes. Returns per cube None (no candidate voxel) or
+    (local voxel indices (m, 3), per-slot probabilities (m, P) float16, colours (m, 3) uint8)
+    of its candidate voxels."""
     t0 = time.perf_counter()
     B, P = pairs.shape[:2]
     # One CVC per distinct (cube, view) of the batch.
@@ -266,9 +276,8 @@ def _process_batch(model, runtime, views, grid, origins, pairs, weights, s, opti
     keys = list(samples)
     sample_cube = torch.tensor([k[0] for k in keys])
     sample_view = torch.tensor([k[1] for k in keys])
-    raw, valid, pixels = cvc_mod.build_grid_cvcs(
-        views, grid.origin, grid.voxel_size, torch.as_tensor(origins)[sample_cube], s, sample_view,
-        subtract_mean=False, return_pixels=True)
+    raw, valid = cvc_mod.build_grid_cvcs(
+        views, grid.origin, grid.voxel_size, torch.as_tensor(origins)[sample_cube], s, sample_view, subtract_mean=False)
     cvc = cvc_mod.subtract_cube_mean(raw, valid)
     timings["cvc"] = timings.get("cvc", 0.0) + time.perf_counter() - t0
 
@@ -286,29 +295,46 @@ def _process_batch(model, runtime, views, grid, origins, pairs, weights, s, opti
     timings["network"] = timings.get("network", 0.0) + time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    probs_np = probs.numpy()
-    w = weights[:, :, None, None, None]
-    fused_k = np.cumsum(probs_np * w, 1) / np.maximum(np.cumsum(w, 1), 1e-9)  # fused with the first k+1 pairs
-    fused_k = np.where(np.cumsum(w, 1) > 0, fused_k, 0)
-    candidate = fused_k.max(1) >= CANDIDATE_FLOOR
-
-    pix = pixels.cpu().numpy()
-    raw_np = raw.cpu().numpy()
-    val = valid.cpu().numpy()
-    rays = np.full((B, 2 * P, s, s, s), -1, np.int64)
-    colors = np.zeros((B, s, s, s, 3), np.uint8)
+    w = torch.as_tensor(weights)[:, :, None, None, None]
+    cum_w = w.cumsum(1)
+    fused_k = (probs * w).cumsum(1) / cum_w.clamp_min(1e-9)  # slot k: fused over the first k + 1 pairs
+    fused_k = torch.where(cum_w > 0, fused_k, torch.zeros(()))
+    candidate = fused_k.amax(1) >= CANDIDATE_FLOOR  # (B, s, s, s)
+    raw = raw.cpu()
+    valid = valid.cpu()
+    out = []
     for b in range(B):
-        for k in range(P):
-            for side in range(2):
-                v = int(pairs[b, k, side])
-                if v >= 0:
-                    rays[b, 2 * k + side] = pix[samples[(b, v)]]
-        idx = [samples[key] for key in keys if key[0] == b]
-        cnt = val[idx].sum(0)
-        col = (raw_np[idx] * val[idx][:, None]).sum(0) / np.maximum(cnt, 1)
-        colors[b] = np.clip(col.transpose(1, 2, 3, 0) * 255 + 0.5, 0, 255).astype(np.uint8)
+        idx = torch.nonzero(candidate[b])  # (m, 3)
+        if len(idx) == 0:
+            out.append(None)
+            continue
+        i, j, k = idx.T
+        rows = [samples[key] for key in keys if key[0] == b]
+        col = raw[rows][:, :, i, j, k]  # (views, 3, m)
+        ok = valid[rows][:, i, j, k].unsqueeze(1).float()  # (views, 1, m)
+        mean = (col * ok).sum(0) / ok.sum(0).clamp_min(1)  # (3, m)
+        colors = (mean.T * 255 + 0.5).clamp(0, 255).to(torch.uint8).numpy()
+        out.append((idx.numpy(), probs[b][:, i, j, k].T.to(torch.float16).numpy(), colors))
     timings["gather"] = timings.get("gather", 0.0) + time.perf_counter() - t0
-    return {"probs": probs_np, "rays": rays, "colors": colors, "candidate": candidate}
+    return out
+
+
+def _rays(cameras, points: np.ndarray, cube_pairs: np.ndarray) -> np.ndarray:
+    """(m, 3) world points of one cube's candidates → (m, 2P) int32 pixel ids in the view of
+    each pair slot (column 2k + a for view cube_pairs[k, a]); −1 for padding or outside."""
+    P = cube_pairs.shape[0]
+    rays = np.full((len(points), 2 * P), -1, np.int32)
+    done = {}
+    for k in range(P):
+        for a in range(2):
+            v = int(cube_pairs[k, a])
+            if v < 0:
+                continue
+            if v not in done:
+                c = cameras[v]
+                done[v] = pixel_ids(points, c.K, c.R, c.t, c.width, c.height).astype(np.int32)
+            rays[:, 2 * k + a] = done[v]
+    return rays
 
 
 def write_outputs(job: Job, rec: Reconstruction) -> dict:
