@@ -26,7 +26,7 @@ from .errors import InputError
 from .fusion import fuse
 from .job import Params
 from .result_cache import ResultCache
-from .thinning import RayGroups, pooled_votes, ray_groups, vote_fraction, vote_passes
+from .thinning import RayGroups, above, pooled_votes, ray_groups, vote_fraction, vote_passes
 
 
 @dataclass
@@ -146,7 +146,7 @@ class Extractor:
         st = self._state(nv)
         passes = self._passes(st, nv, gamma)
         if params.beta is None:
-            mask = c.voxel_core & passes & (st.probs > params.tau)
+            mask = c.voxel_core & passes & above(st.probs, params.tau)
             return np.flatnonzero(mask), None
         res, counts = self._adaptive(st, passes, gamma, params.beta, params.adaptive_iterations)
         # counts > level is exactly p > τ_C and passes, as the energy saw it.

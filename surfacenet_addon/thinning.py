@@ -12,6 +12,7 @@ Decisions this module fixes (the paper leaves them open):
   number of views whose image contains the voxel: a voxel outside one of the images can
   never reach γ = 100 %. A cube with no view passes no voxel when γ > 0.
 - The vote test is votes ≥ γ · n_views − 1e-9 (so γ = 0.7 with 7 of 10 views passes).
+- p > τ is compared in float64 (p itself is float32).
 - Ties: of the voxels of one ray with the same (float32) probability, the one with the
   lowest row index gets the vote, so exactly one voxel per ray votes.
 - Votes do not depend on τ: the winner of a ray is its most probable voxel whatever τ is,
@@ -186,7 +187,13 @@ def surface_mask(
         if voxel_cube is None:
             raise ValueError("per-cube thresholds need voxel_cube")
         tau = tau[np.asarray(voxel_cube)]
-    return (np.asarray(probs) > tau) & vote_passes(fraction, gamma)
+    return above(probs, tau) & vote_passes(fraction, gamma)
+
+
+def above(probs: np.ndarray, tau) -> np.ndarray:
+    """p > τ compared in float64 (the same under numpy 1 and 2 casting rules, and the same
+    comparison the adaptive threshold's level counts make)."""
+    return np.asarray(probs, dtype=np.float64) > np.asarray(tau, dtype=np.float64)
 
 
 def thin(

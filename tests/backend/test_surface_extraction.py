@@ -164,3 +164,18 @@ def test_empty_cache():
     for prm in (Params(nv=1), Params(nv=2, beta=6.0)):
         s = extract_surface(empty, prm)
         assert s.points.shape == (0, 3) and s.colors.shape == (0, 3)
+
+
+
+def test_post_processing_imports_only_numpy():
+    # Blender's Python imports these for live slider updates: no scipy, torch, cv2 or bpy.
+    import subprocess
+
+    code = (
+        "import sys\n"
+        "import surfacenet_addon.surface_extraction, surfacenet_addon.ply, surfacenet_addon.result_cache\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'torch', 'cv2', 'bpy')))\n"
+    )
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, check=True)
+    assert out.stdout.strip() == "[]"

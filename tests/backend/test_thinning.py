@@ -181,3 +181,12 @@ def test_each_ray_has_exactly_one_winner():
         sel = first[cache.voxel_cube, j] & (cache.voxel_rays[:, j] >= 0)
         n_rays += len(np.unique(np.stack([cache.voxel_cube[sel], cache.voxel_rays[sel, j]], 1), axis=0))
     assert votes.sum() == n_rays
+
+
+def test_threshold_is_compared_in_float64():
+    # float32(0.6) is 0.6000000238...: above τ = 0.6 in float64, equal to it in float32.
+    p = np.array([0.6, 0.7], dtype=np.float32)
+    assert surface_mask(p, np.zeros(2), 0.6, 0.0).tolist() == [True, True]
+    assert surface_mask(p, np.zeros(2), np.array([0.6]), 0.0, voxel_cube=np.zeros(2, int)).tolist() == [True, True]
+    # float32(0.7) is 0.6999999880...: not above τ = 0.7
+    assert surface_mask(p, np.zeros(2), 0.7, 0.0).tolist() == [False, False]
