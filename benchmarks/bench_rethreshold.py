@@ -12,6 +12,7 @@ one Extractor as the add-on uses it:
   nv         an N_v change (new fusion and ray pooling)
   adaptive_first  the first adaptive threshold (β = 6, with the cube overlaps)
   beta       a β change (overlaps cached)
+Each cached change is timed `--repeat` times with different values; the slowest counts.
 Targets: tau and gamma < 100 ms, nv and beta < 1 s. Prints a table; with --json also a
 final JSON line {"voxels": M, "seconds": {...}, "points": {...}}.
 """
@@ -43,18 +44,19 @@ def build(voxels: int, seed: int = 0):
 
 
 def timed(fn, repeat: int) -> tuple[float, object]:
-    best, out = float("inf"), None
+    """The slowest of `repeat` calls (each call is a different change), and the last result."""
+    worst, out = 0.0, None
     for _ in range(repeat):
         t0 = time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        worst = max(worst, time.perf_counter() - t0)
+    return worst, out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--voxels", type=int, default=1_000_000, help="candidate voxels (approximately)")
-    ap.add_argument("--repeat", type=int, default=3, help="repeats of the cached changes (best is reported)")
+    ap.add_argument("--repeat", type=int, default=3, help="changes of each kind timed (the slowest is reported)")
     ap.add_argument("--json", action="store_true", help="also print a final JSON line")
     a = ap.parse_args(argv)
 
@@ -80,7 +82,7 @@ def main(argv=None) -> int:
     gammas = iter([0.5, 0.6, 0.7, 0.9, 1.0, 0.4][: a.repeat] + [0.3] * a.repeat)
     secs["gamma"], s = timed(lambda: ex.extract(Params(tau=0.7, gamma=next(gammas), nv=5)), a.repeat)
     pts["gamma"] = len(s)
-    nvs = iter([3, 4, 6, 2, 1][: a.repeat] + [5] * a.repeat)  # never one the Extractor keeps
+    nvs = iter([4, 6, 3, 4, 6][: a.repeat] + [3] * a.repeat)  # the Extractor keeps the last 2 N_v
     secs["nv"], s = timed(lambda: ex.extract(Params(tau=0.7, gamma=0.8, nv=next(nvs))), a.repeat)
     pts["nv"] = len(s)
     ex.extract(base)  # back to N_v = 5 (untimed), so the adaptive timings hold no fusion

@@ -62,7 +62,10 @@ class _NvState:
 
 
 class Extractor:
-    """Repeated extraction from one cache, reusing intermediate arrays between calls."""
+    """Repeated extraction from one cache, reusing intermediate arrays between calls.
+
+    The cache must not change while an Extractor uses it (make a new Extractor instead).
+    """
 
     #: How many N_v values keep their arrays (each holds a few bytes per candidate voxel).
     KEEP_NV = 2
@@ -97,8 +100,8 @@ class Extractor:
             if gamma > 0 and st.fraction is None:
                 votes, n_views = pooled_votes(st.probs, self.groups(), nv)
                 st.fraction = vote_fraction(votes, n_views, self.cache.voxel_cube)
-            out = vote_passes(st.fraction if gamma > 0 else st.probs, gamma)
-            if len(st.passes) > 8:
+            out = vote_passes(st.fraction, gamma) if gamma > 0 else np.ones(len(st.probs), dtype=bool)
+            if len(st.passes) >= 8:
                 st.passes.clear()
             st.passes[gamma] = out
         return out
@@ -119,17 +122,19 @@ class Extractor:
         return self._overlaps
 
     def _adaptive(self, st: _NvState, passes: np.ndarray, gamma: float, beta: float, iterations: int):
+        counts = st.counts.get(gamma)
+        if counts is None:
+            if len(st.counts) >= 4:
+                st.counts.clear()
+            counts = st.counts[gamma] = adaptive.level_counts(st.probs, passes)
         key = (gamma, float(beta), int(iterations))
         res = st.adaptive.get(key)
         if res is None:
-            counts = st.counts.get(gamma)
-            if counts is None:
-                counts = st.counts[gamma] = adaptive.level_counts(st.probs, passes)
             res = adaptive.adaptive_levels(counts, self.overlaps(), float(beta), int(iterations))
-            if len(st.adaptive) > 8:
+            if len(st.adaptive) >= 16:
                 st.adaptive.clear()
             st.adaptive[key] = res
-        return res, st.counts[gamma]
+        return res, counts
 
     # -- the public call -----------------------------------------------------------------
     def surface_rows(self, params: Params) -> tuple[np.ndarray, adaptive.AdaptiveResult | None]:

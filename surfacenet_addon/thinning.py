@@ -23,7 +23,9 @@ Decisions this module fixes (the paper leaves them open):
 
 Everything is vectorised, with no Python loop over cubes or voxels: the rows of each ray
 column are sorted into rays once per cache (ray_groups); each N_v then takes a segmented
-maximum per column (pooled_votes, at most 2·N_v columns). numpy only: Blender's Python imports this module too.
+maximum per column (pooled_votes, at most 2·N_v columns).
+
+numpy only: Blender's Python imports this module too.
 """
 from __future__ import annotations
 
