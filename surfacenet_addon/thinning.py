@@ -70,8 +70,6 @@ class RayGroups:
     """Per column: (E_j,) rows, segment after segment."""
     starts: list
     """Per column: (G_j,) offset of each ray's segment in rows[j]."""
-    sizes: list
-    """Per column: (G_j,) number of rows on each ray."""
     cube_pairs: np.ndarray
     """(C, P, 2) the view pairs the groups were built from."""
 
@@ -97,14 +95,13 @@ def ray_groups(
     first, _ = cube_views(cube_pairs, P)
     idx = np.int32 if M < 2**31 else np.int64
     row_bits = max(M - 1, 1).bit_length()
-    out = RayGroups([], [], [], cube_pairs)
+    out = RayGroups([], [], cube_pairs)
     first_rows = first[voxel_cube] if M else np.zeros((0, 2 * P), dtype=bool)
     for j in range(2 * P):
         rows = np.flatnonzero(first_rows[:, j] & (voxel_rays[:, j] >= 0))
         if rows.size == 0:
             out.rows.append(np.zeros(0, idx))
             out.starts.append(np.zeros(0, idx))
-            out.sizes.append(np.zeros(0, idx))
             continue
         ray = voxel_rays[rows, j].astype(np.int64)
         key = voxel_cube[rows] * (int(ray.max()) + 1) + ray
@@ -118,7 +115,6 @@ def ray_groups(
         starts = np.flatnonzero(head)
         out.rows.append(rows.astype(idx))
         out.starts.append(starts.astype(idx))
-        out.sizes.append(np.diff(np.append(starts, rows.size)).astype(idx))
     return out
 
 
@@ -129,19 +125,23 @@ def pooled_votes(probs: np.ndarray, groups: RayGroups, nv: int) -> tuple[np.ndar
     n_views (C,) int32. On each ray the most probable row wins (float32 comparison; ties go
     to the lowest row).
     """
-    p = np.nan_to_num(np.asarray(probs, dtype=np.float32), nan=0.0)
+    p = np.asarray(probs, dtype=np.float32)
+    p = np.where(p > 0, p, np.float32(0))  # NaN and −0.0 become +0.0
+    bits = p.view(np.int32)  # non-negative floats order like their bit patterns
     _, n_views = cube_views(groups.cube_pairs, nv)
     votes = np.zeros(p.shape[0], dtype=np.int32)
     k = min(int(nv), groups.cube_pairs.shape[1])
+    low = 0xFFFFFFFF
     for j in range(2 * k):
-        rows, starts, sizes = groups.rows[j], groups.starts[j], groups.sizes[j]
+        rows, starts = groups.rows[j], groups.starts[j]
         if rows.size == 0:
             continue
-        pr = p[rows]
-        best = np.maximum.reduceat(pr, starts)
-        at_best = pr == np.repeat(best, sizes)
-        pos = np.where(at_best, np.arange(rows.size, dtype=rows.dtype), rows.size)
-        votes[rows[np.minimum.reduceat(pos, starts)]] += 1  # one winner per ray, rows distinct
+        # One int64 per entry: probability bits high, inverted position low. The maximum of a
+        # ray's segment is its most probable row and, among equals, the first (lowest) row.
+        key = bits[rows].astype(np.int64) << 32
+        key |= low - np.arange(rows.size, dtype=np.int64)
+        best = np.maximum.reduceat(key, starts)
+        votes[rows[low - (best & low)]] += 1  # one winner per ray, rows distinct
     return votes, n_views
 
 
