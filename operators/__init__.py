@@ -2,13 +2,14 @@
 data and the backend package (surfacenet_addon). No maths lives here."""
 import bpy
 
-from . import export, import_dataset, live, preferences, properties, reconstruct, result_object, scene_reader, worker_run
+from . import evaluate, export, import_dataset, live, preferences, properties, reconstruct, result_object, scene_reader, worker_run
 
 classes = (
     *properties.classes,
     *preferences.classes,
     *reconstruct.classes,
     *export.classes,
+    *evaluate.classes,
     *import_dataset.classes,
 )
 

@@ -95,6 +95,7 @@ def refresh(obj) -> int:
     t0 = time.perf_counter()
     surf = extract(ex, params)
     result_object.set_points(obj.data, surf.points, surf.colors)
+    result_object.show_errors(obj, False)  # other points: an earlier Evaluate no longer applies
     n = len(surf.points)
     settings.point_count = n
     settings.max_nv = cache.n_pairs

@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
-from . import live
+from . import live, result_object
 
 _TAU = dict(name="τ", description="Probability threshold: voxels above it become points", default=0.7,
             min=0.01, max=0.99, soft_min=0.3, soft_max=0.95)
@@ -20,6 +20,10 @@ _NV = dict(name="N_v", description="View pairs fused per cube", default=5, min=1
 
 def _volume_poll(self, obj):
     return obj.type in {"MESH", "EMPTY"}
+
+
+def _reference_poll(self, obj):
+    return obj.type == "MESH" and not result_object.is_result(obj)
 
 
 class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
@@ -56,6 +60,10 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
     use_adaptive: BoolProperty(**_ADAPTIVE)
     beta: FloatProperty(**_BETA)
     nv: IntProperty(**_NV)
+    eval_reference: PointerProperty(
+        name="Reference", type=bpy.types.Object, poll=_reference_poll,
+        description="Mesh the result is compared with by Evaluate (accuracy and completeness)",
+    )
 
 
 def _upd(self, context):

@@ -299,7 +299,7 @@ class SURFACENET_OT_reconstruct(bpy.types.Operator):
         return {"FINISHED"}
 
     def invoke(self, context, event):
-        if context.window is None or bpy.app.background:
+        if context.window is None:  # background mode, scripts: no timers, run blocking
             return self.execute(context)
         scene = context.scene
         config = backend_config(context)

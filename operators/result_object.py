@@ -18,6 +18,11 @@ NODE_GROUP_NAME = "SurfaceNet Points"
 MATERIAL_NAME = "SurfaceNet Points"
 MODIFIER_NAME = "SurfaceNet Points"
 RADIUS_SOCKET = "Radius"
+MATERIAL_SOCKET = "Material"
+#: Evaluate's per-point distance (FLOAT) and its colour map (BYTE_COLOR), and their material.
+ERROR_ATTRIBUTE = "Error"
+ERROR_COLOR_ATTRIBUTE = "ErrorCol"
+ERROR_MATERIAL_NAME = "SurfaceNet Error"
 
 
 def is_result(obj) -> bool:
@@ -65,12 +70,12 @@ def get_points(mesh) -> tuple[np.ndarray, np.ndarray]:
     return co.reshape(-1, 3).astype(np.float64), cols
 
 
-def points_material():
+def points_material(name: str = MATERIAL_NAME, attribute: str = COLOR_ATTRIBUTE):
     """The shared material reading the "Col" attribute (made once per file)."""
-    mat = bpy.data.materials.get(MATERIAL_NAME)
+    mat = bpy.data.materials.get(name)
     if mat is not None:
         return mat
-    mat = bpy.data.materials.new(MATERIAL_NAME)
+    mat = bpy.data.materials.new(name)
     if mat.node_tree is None:  # Blender < 5.0 makes node trees on request
         mat.use_nodes = True
     nt = mat.node_tree
@@ -81,7 +86,7 @@ def points_material():
         nt.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
     attr = nt.nodes.new("ShaderNodeAttribute")
     attr.attribute_type = "GEOMETRY"
-    attr.attribute_name = COLOR_ATTRIBUTE
+    attr.attribute_name = attribute
     attr.location = (bsdf.location.x - 300, bsdf.location.y)
     nt.links.new(attr.outputs["Color"], bsdf.inputs["Base Color"])
     bsdf.inputs["Roughness"].default_value = 1.0
@@ -94,7 +99,8 @@ def points_material():
 
 
 def points_node_group():
-    """The shared Geometry Nodes group: Mesh to Points (radius input) → Set Material."""
+    """The shared Geometry Nodes group: Mesh to Points (radius input) → Set Material
+    (material input: the colour material, or Evaluate's error material)."""
     ng = bpy.data.node_groups.get(NODE_GROUP_NAME)
     if ng is not None and ng.bl_idname == "GeometryNodeTree":
         return ng
@@ -104,17 +110,19 @@ def points_node_group():
     radius.default_value = 0.005
     radius.min_value = 0.0
     radius.subtype = "DISTANCE"
+    mat_socket = ng.interface.new_socket(name=MATERIAL_SOCKET, in_out="INPUT", socket_type="NodeSocketMaterial")
+    mat_socket.default_value = points_material()
     ng.interface.new_socket(name="Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
     gin = ng.nodes.new("NodeGroupInput")
     gout = ng.nodes.new("NodeGroupOutput")
     m2p = ng.nodes.new("GeometryNodeMeshToPoints")
     m2p.mode = "VERTICES"
     setmat = ng.nodes.new("GeometryNodeSetMaterial")
-    setmat.inputs["Material"].default_value = points_material()
     gin.location, m2p.location, setmat.location, gout.location = (-400, 0), (-150, 0), (100, 0), (350, 0)
     ng.links.new(gin.outputs["Geometry"], m2p.inputs["Mesh"])
     ng.links.new(gin.outputs[RADIUS_SOCKET], m2p.inputs["Radius"])
     ng.links.new(m2p.outputs["Points"], setmat.inputs["Geometry"])
+    ng.links.new(gin.outputs[MATERIAL_SOCKET], setmat.inputs["Material"])
     ng.links.new(setmat.outputs["Geometry"], gout.inputs["Geometry"])
     return ng
 
@@ -141,6 +149,23 @@ def set_radius(obj, radius: float) -> None:
     if mod is not None and mod.node_group is not None:
         mod[radius_identifier(mod.node_group)] = float(radius)
         obj.update_tag()
+
+
+def set_material(obj, mat) -> None:
+    """Show obj's points with mat (the colour or the error material)."""
+    mod = points_modifier(obj)
+    if mod is None or mod.node_group is None or MATERIAL_SOCKET not in mod.node_group.interface.items_tree:
+        return
+    mod[mod.node_group.interface.items_tree[MATERIAL_SOCKET].identifier] = mat
+    obj.update_tag()
+
+
+def show_errors(obj, on: bool) -> None:
+    """Colour obj's points by Evaluate's error map (on) or by the photos (off)."""
+    if on and obj.data.color_attributes.get(ERROR_COLOR_ATTRIBUTE) is not None:
+        set_material(obj, points_material(ERROR_MATERIAL_NAME, ERROR_COLOR_ATTRIBUTE))
+    else:
+        set_material(obj, points_material())
 
 
 def unique_object_name(base: str) -> str:
@@ -184,6 +209,7 @@ def make_result_object(scene, name: str, points: np.ndarray, colors: np.ndarray,
     mod = obj.modifiers.new(MODIFIER_NAME, "NODES")
     mod.node_group = points_node_group()
     set_radius(obj, radius)
+    set_material(obj, points_material())
     layer = view_layer or scene.view_layers[0]
     for o in layer.objects:
         if o.select_get(view_layer=layer):

@@ -132,6 +132,28 @@ class SURFACENET_PT_result(_SidebarPanel, bpy.types.Panel):
         row.operator("surfacenet.export_ply", icon="EXPORT")
 
 
+class SURFACENET_PT_evaluate(_SidebarPanel, bpy.types.Panel):
+    bl_label = "Evaluate"
+    bl_parent_id = "SURFACENET_PT_result"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.active_object
+        layout.prop(context.scene.surfacenet, "eval_reference")
+        layout.operator("surfacenet.evaluate", icon="DRIVER_DISTANCE")
+        ev = obj.get("surfacenet_eval")
+        if ev:
+            col = layout.column(align=True)
+            for key, label in (("accuracy", "Accuracy"), ("completeness", "Completeness"), ("overall", "Overall")):
+                if f"{key}_mean" in ev:
+                    col.label(text=f"{label}: {ev[f'{key}_mean']:.4g} / {ev[f'{key}_median']:.4g} "
+                                   f"({ev[f'{key}_mean_vox']:.2f} vox)")
+            row = layout.row(align=True)
+            row.operator("surfacenet.show_colors", text="Photo Colours").errors = False
+            row.operator("surfacenet.show_colors", text="Error Colours").errors = True
+
+
 class SURFACENET_PT_camera(_SidebarPanel, bpy.types.Panel):
     bl_label = "Active Camera"
     bl_parent_id = "SURFACENET_PT_main"
@@ -161,4 +183,5 @@ def _wrap(text: str, width: int) -> list[str]:
     return textwrap.wrap(text, width) or [""]
 
 
-classes = (SURFACENET_PT_main, SURFACENET_PT_settings, SURFACENET_PT_result, SURFACENET_PT_camera)
+classes = (SURFACENET_PT_main, SURFACENET_PT_settings, SURFACENET_PT_result, SURFACENET_PT_evaluate,
+           SURFACENET_PT_camera)

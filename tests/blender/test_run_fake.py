@@ -178,3 +178,26 @@ def test_unregister_kills_running_worker(empty_scene, addon, prefs, tmp_path):
     addon_utils.disable(ADDON, default_set=True)
     time.sleep(0.3)
     assert not any(process_alive(p) for p in pids)
+
+
+@needs_extraction
+def test_evaluate_against_reference_mesh(fake_result, addon, prefs, empty_scene):
+    """The synthetic cache's points lie on a sphere of radius 0.3 at the volume's centre."""
+    from blender_helpers import BACKEND_PYTHON
+
+    if not os.path.isfile(BACKEND_PYTHON):
+        pytest.skip("no backend venv")
+    prefs.backend_python = BACKEND_PYTHON
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.3, segments=64, ring_count=32, location=(0, 0, 0))
+    sphere = bpy.context.active_object
+    empty_scene.surfacenet.eval_reference = sphere
+    bpy.context.view_layer.objects.active = fake_result
+    assert bpy.ops.surfacenet.evaluate() == {"FINISHED"}
+    ev = fake_result["surfacenet_eval"]
+    assert ev["accuracy_mean_vox"] < 1.5 and ev["points"] == len(fake_result.data.vertices)
+    assert fake_result.data.attributes["Error"].domain == "POINT"
+    mod = fake_result.modifiers["SurfaceNet Points"]
+    ident = mod.node_group.interface.items_tree["Material"].identifier
+    assert mod[ident].name == "SurfaceNet Error"
+    fake_result.surfacenet.tau = 0.6  # new points: back to the photo colours
+    assert mod[ident].name == "SurfaceNet Points"
