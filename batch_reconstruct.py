@@ -43,6 +43,7 @@ def parse_args(args: list[str]) -> argparse.Namespace:
     p.add_argument("--blend", help="the .blend to open (with the bpy module; Blender opens it itself)")
     p.add_argument("--scene", help="scene name (default: the file's active scene)")
     p.add_argument("--volume", default=None, help="name of the volume object (default: the panel's choice, else 'Volume')")
+    p.add_argument("--common-view", action="store_true", help="reconstruct the region every camera sees (no volume object)")
     p.add_argument("--voxel-size", type=float, help="voxel edge in scene units (default: the scene's setting)")
     p.add_argument("--cube-size", type=int, choices=(32, 64), help="cube edge in voxels")
     p.add_argument("--tau", type=float, help="probability threshold τ")
@@ -109,7 +110,9 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"no scene named {args.scene!r}; scenes: {', '.join(s.name for s in bpy.data.scenes)}", EXIT_USER)
     opts = rc.options_from_scene(scene)
     if args.volume:
-        opts.volume, opts.volume_name = None, args.volume
+        opts.volume, opts.volume_name, opts.use_frusta = None, args.volume, False
+    if args.common_view:
+        opts.use_frusta = True
     if args.voxel_size is not None:
         opts.voxel_size = args.voxel_size
     if args.cube_size is not None:

@@ -110,6 +110,13 @@ def main(argv=None) -> int:
     if rc != 0:
         log(f"batch_reconstruct failed (exit code {rc})")
         return rc
+    from importlib import import_module
+
+    sys.path.insert(0, ROOT)
+    ply = import_module("surfacenet_addon.ply")
+    n = len(ply.read_ply(os.path.join(out, "points.ply"))[0])
+    if n == 0:
+        log("warning: the reconstruction has no points (untrained weights? see --weights)")
     log("rendering the result…")
     render_result(os.path.join(out, "result.blend"), os.path.join(out, "result.png"))
     log(f"done in {time.perf_counter() - t0:.0f} s: {out}/points.ply, result.blend, result.png, input.png")

@@ -29,6 +29,12 @@ def _reference_poll(self, obj):
 class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
     """What the next Reconstruct uses (scene.surfacenet)."""
 
+    volume_mode: EnumProperty(
+        name="Volume", description="What to reconstruct",
+        items=[("OBJECT", "Object", "The bounds of a cube or empty (by default the object named 'Volume')"),
+               ("FRUSTA", "Common View", "The region every camera sees (between its clip distances)")],
+        default="OBJECT",
+    )
     volume_object: PointerProperty(
         name="Volume", type=bpy.types.Object, poll=_volume_poll,
         description="Box to reconstruct (a cube or an empty); empty means the object named 'Volume'",

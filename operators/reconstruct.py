@@ -39,6 +39,8 @@ class RunOptions:
     volume: object = None
     """The volume object (None: the scene's object named volume_name)."""
     volume_name: str = scene_reader.DEFAULT_VOLUME_NAME
+    use_frusta: bool = False
+    """Reconstruct the region every camera sees instead of a volume object."""
     selected_only: bool = False
     replace: bool = False
     radius: float = 0.0
@@ -49,7 +51,7 @@ def options_from_scene(scene) -> RunOptions:
     s = scene.surfacenet
     return RunOptions(
         voxel_size=float(s.voxel_size), cube_size=int(s.cube_size), params=live.params_of(s),
-        volume=s.volume_object, selected_only=bool(s.use_selected_cameras), replace=bool(s.replace_previous),
+        volume=s.volume_object, use_frusta=s.volume_mode == "FRUSTA", selected_only=bool(s.use_selected_cameras), replace=bool(s.replace_previous),
         radius=float(s.point_radius),
     )
 
@@ -91,8 +93,7 @@ def check_scene(scene, options: RunOptions, selected=None):
         raise InputError(f"The voxel size must be positive, got {options.voxel_size}")
     options.params.validate()
     cams = scene_reader.read_cameras(scene, None, options.selected_only, selected)
-    vol = scene_reader.find_volume(scene, options.volume, options.volume_name)
-    bbox = scene_reader.volume_bbox(vol)
+    bbox, vol_name = volume_of(scene, options, cams, selected)
     e = est.estimate(bbox[3:] - bbox[:3], options.voxel_size, options.cube_size, options.params.nv)
     if e.too_large:
         g = e.grid
@@ -100,8 +101,18 @@ def check_scene(scene, options: RunOptions, selected=None):
             f"The grid is too large: {g[0]}×{g[1]}×{g[2]} = {est.format_count(e.voxels)} voxels "
             f"(at most {est.format_count(est.MAX_VOXELS)}); use a larger voxel size or a smaller volume"
         )
-    unseen = scene_reader.check_volume_seen(bbox, cams, vol.name)
-    return cams, bbox, vol, e, unseen
+    unseen = scene_reader.check_volume_seen(bbox, cams, vol_name)
+    return cams, bbox, vol_name, e, unseen
+
+
+def volume_of(scene, options: RunOptions, cams, selected=None):
+    """(bbox (6,), name) of what to reconstruct: the volume object, or the cameras' common view."""
+    if options.use_frusta:
+        objs = {o.name: o for o in scene_reader.camera_objects(scene, options.selected_only, selected)}
+        clips = [(objs[c.name].data.clip_start, objs[c.name].data.clip_end) for c in cams]
+        return scene_reader.frusta_bbox(cams, clips), "the cameras' common view"
+    vol = scene_reader.find_volume(scene, options.volume, options.volume_name)
+    return scene_reader.volume_bbox(vol), vol.name
 
 
 def prepare_job(scene, options: RunOptions, config: BackendConfig, selected=None) -> PreparedRun:
@@ -109,7 +120,7 @@ def prepare_job(scene, options: RunOptions, config: BackendConfig, selected=None
 
     Raises SurfaceNetError with a readable message; nothing is left behind then.
     """
-    cams, bbox, vol, e, unseen = check_scene(scene, options, selected)
+    cams, bbox, vol_name, e, unseen = check_scene(scene, options, selected)
     check_backend_python(config.python)
     warnings = []
     if unseen:
@@ -127,7 +138,7 @@ def prepare_job(scene, options: RunOptions, config: BackendConfig, selected=None
                   params=options.params, device=config.device, weights=config.weights, base_dir=job_dir)
         job.save(os.path.join(job_dir, "job.json"))
         with open(os.path.join(job_dir, "blender.json"), "w") as f:
-            json.dump({"run": run_name, "scene": scene.name, "blend": bpy.data.filepath, "volume": vol.name,
+            json.dump({"run": run_name, "scene": scene.name, "blend": bpy.data.filepath, "volume": vol_name,
                        "estimate": {"grid": list(e.grid), "cubes": e.cubes, "seconds": e.seconds}}, f, indent=1)
     except BaseException:
         shutil.rmtree(job_dir, ignore_errors=True)

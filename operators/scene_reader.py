@@ -308,3 +308,58 @@ def check_volume_seen(bbox: np.ndarray, cameras: list[Camera], volume_name: str)
             "onto the object the photos show"
         )
     return [c.name for c in cameras if c.name not in set(seen)]
+
+
+def frustum_corners(cam: Camera, near: float, far: float) -> np.ndarray:
+    """(8, 3) world corners of the part of cam's view between depths near and far."""
+    Kinv = np.linalg.inv(cam.K)
+    out = []
+    for d in (near, far):
+        for u, v in ((0, 0), (cam.width, 0), (0, cam.height), (cam.width, cam.height)):
+            x = d * (Kinv @ np.array([u, v, 1.0]))
+            out.append(cam.R.T @ (x - cam.t))
+    return np.array(out)
+
+
+def _seen_by_all(pts: np.ndarray, cameras: list[Camera], clips) -> np.ndarray:
+    seen = np.ones(len(pts), bool)
+    for cam, (near, far) in zip(cameras, clips):
+        uv, depth = cam.project(pts)
+        seen &= (depth >= near) & (depth <= far) & (uv[:, 0] >= 0) & (uv[:, 0] <= cam.width) \
+            & (uv[:, 1] >= 0) & (uv[:, 1] <= cam.height)
+    return seen
+
+
+def frusta_bbox(cameras: list[Camera], clips: list[tuple[float, float]], n: int = 40, rounds: int = 3) -> np.ndarray:
+    """(6,) bounds of the region every camera sees between its clip distances.
+
+    Seeds: points along the first camera's rays at geometrically spaced depths (fine near
+    the camera, where the common view usually is); those every camera sees give a first box,
+    which `rounds` passes of n³ grid samples then fit, each kept box grown by one spacing.
+    """
+    boxes = np.array([np.concatenate([c.min(0), c.max(0)]) for c in
+                      (frustum_corners(cam, near, far) for cam, (near, far) in zip(cameras, clips))])
+    outer_lo, outer_hi = boxes[:, :3].max(0), boxes[:, 3:].min(0)
+    if np.any(outer_lo >= outer_hi):
+        raise InputError("The cameras' views have no common part: add a Volume object around the object instead")
+    c0, (near, far) = cameras[0], clips[0]
+    u, v = np.meshgrid(np.linspace(0, c0.width, 25), np.linspace(0, c0.height, 19))
+    rays = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], 1) @ np.linalg.inv(c0.K).T
+    depths = np.geomspace(max(near, 1e-6), far, 300)
+    pts = (depths[:, None, None] * rays[None]).reshape(-1, 3)
+    pts = (pts - c0.t) @ c0.R  # camera → world: Rᵀ (x − t)
+    seen = _seen_by_all(pts, cameras, clips)
+    if not seen.any():
+        raise InputError("No point is seen by every camera: add a Volume object around the object instead")
+    lo, hi = pts[seen].min(0), pts[seen].max(0)
+    pad = 0.1 * np.maximum(hi - lo, 1e-9)
+    lo, hi = np.maximum(outer_lo, lo - pad), np.minimum(outer_hi, hi + pad)
+    for _ in range(rounds):
+        grid = volume_samples(np.concatenate([lo, hi]), n)
+        ok = _seen_by_all(grid, cameras, clips)
+        if not ok.any():
+            break
+        step = (hi - lo) / (n - 1)
+        lo = np.maximum(outer_lo, grid[ok].min(0) - step)
+        hi = np.minimum(outer_hi, grid[ok].max(0) + step)
+    return np.concatenate([lo, hi])

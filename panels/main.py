@@ -15,15 +15,51 @@ class _SidebarPanel:
     bl_category = "SurfaceNet"
 
 
-def _grid_summary(scene):
-    """(lines, error) describing the grid the next run would use."""
+_summary_memo: dict = {}
+
+
+def _signature(scene) -> tuple:
+    """Everything the grid summary depends on, cheap to gather on every redraw."""
     s = scene.surfacenet
+    r = scene.render
+    cams = tuple(
+        (o.name, tuple(v for row in o.matrix_world for v in row), o.data.lens, o.data.clip_start, o.data.clip_end,
+         o.data.sensor_width, o.data.shift_x, o.data.shift_y, o.data.type)
+        for o in scene_reader.camera_objects(scene)
+    )
+    vol = s.volume_object or scene.objects.get(scene_reader.DEFAULT_VOLUME_NAME)
+    vol_key = None if vol is None else (vol.name, tuple(v for row in vol.matrix_world for v in row),
+                                        tuple(tuple(c) for c in vol.bound_box) if vol.type != "EMPTY" else vol.empty_display_size)
+    return (scene.name, s.volume_mode, s.voxel_size, s.cube_size, s.nv, r.resolution_x, r.resolution_y,
+            r.resolution_percentage, r.pixel_aspect_x, r.pixel_aspect_y, cams, vol_key)
+
+
+def _grid_summary(scene):
+    """(lines, error) describing the grid the next run would use (memoised per scene state)."""
     try:
-        vol = scene_reader.find_volume(scene, s.volume_object)
-        bbox = scene_reader.volume_bbox(vol)
+        key = _signature(scene)
+    except (AttributeError, ReferenceError):
+        key = None
+    hit = _summary_memo.get("key")
+    if key is not None and hit == key:
+        return _summary_memo["value"]
+    value = _compute_summary(scene)
+    _summary_memo.update(key=key, value=value)
+    return value
+
+
+def _compute_summary(scene):
+    s = scene.surfacenet
+    cams = scene_reader.camera_objects(scene)
+    try:
+        if s.volume_mode == "FRUSTA":
+            opts = reconstruct.options_from_scene(scene)
+            read = scene_reader.read_cameras(scene, None)
+            bbox, _name = reconstruct.volume_of(scene, opts, read)
+        else:
+            bbox = scene_reader.volume_bbox(scene_reader.find_volume(scene, s.volume_object))
     except SurfaceNetError as e:
         return [], str(e)
-    cams = scene_reader.camera_objects(scene)
     e = est.estimate(bbox[3:] - bbox[:3], s.voxel_size, int(s.cube_size), s.nv)
     g = e.grid
     lines = [
@@ -48,7 +84,9 @@ class SURFACENET_PT_main(_SidebarPanel, bpy.types.Panel):
         layout.use_property_decorate = False
 
         col = layout.column()
-        col.prop(s, "volume_object", text="Volume")
+        col.prop(s, "volume_mode")
+        if s.volume_mode == "OBJECT":
+            col.prop(s, "volume_object", text="Object")
         col.prop(s, "voxel_size")
         col.row().prop(s, "cube_size", expand=True)
         col.prop(s, "use_selected_cameras")

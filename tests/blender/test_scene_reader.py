@@ -114,3 +114,20 @@ def test_estimate(addon):
     assert e.seconds == pytest.approx(32 * 5 * 0.04)
     assert est.estimate((1, 1, 1), 0.01, 64, 5).cubes == 2 * 2 * 2
     assert est.estimate((1, 1, 1), 1e-4, 32, 5).too_large
+
+
+def test_common_view_volume(empty_scene, addon, prefs, tmp_path):
+    """Volume mode 'Common View': the region every camera sees."""
+    cams, vol = ring_scene(empty_scene, tmp_path, n=6)
+    bpy.data.objects.remove(vol)
+    empty_scene.surfacenet.volume_mode = "FRUSTA"
+    empty_scene.surfacenet.voxel_size = 0.1
+    rc = addon.operators.reconstruct
+    opts = rc.options_from_scene(empty_scene)
+    read = addon.operators.scene_reader.read_cameras(empty_scene, None)
+    bbox, name = rc.volume_of(empty_scene, opts, read)
+    assert np.all(bbox[:3] < 0) and np.all(bbox[3:] > 0)  # holds the point they all look at
+    assert np.all(bbox[3:] - bbox[:3] < 6.0)  # and is bounded by the ring
+    prefs.backend_python = make_fake_backend(tmp_path, "done")
+    prepared = rc.prepare_job(empty_scene, opts, addon.operators.preferences.backend_config(bpy.context))
+    np.testing.assert_allclose(prepared.job.bbox, bbox)
