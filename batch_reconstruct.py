@@ -141,6 +141,9 @@ def run(args: argparse.Namespace) -> int:
         cfg.weights = os.path.abspath(args.weights)
     if args.cache_dir:
         cfg.cache_dir = os.path.abspath(args.cache_dir)
+    if not cfg.python:
+        return fail("no backend Python: pass --backend-python (a Python with torch, numpy and opencv) "
+                    "or set it in the SurfaceNet add-on preferences", EXIT_USER)
 
     layer = bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
     selected = [o for o in scene.objects if o.select_get(view_layer=layer)]

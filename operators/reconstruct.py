@@ -124,7 +124,9 @@ def prepare_job(scene, options: RunOptions, config: BackendConfig, selected=None
     check_backend_python(config.python)
     warnings = []
     if unseen:
-        warnings.append(f"{len(unseen)} camera(s) do not see the volume: {', '.join(unseen[:5])}")
+        more = f" and {len(unseen) - 5} more" if len(unseen) > 5 else ""
+        warnings.append(f"{len(unseen)} camera(s) do not see the volume and are left out: "
+                        f"{', '.join(unseen[:5])}{more}")
     run_name = run_name_for(scene)
     cache_dir = config.resolved_cache_dir()
     try:
@@ -134,6 +136,7 @@ def prepare_job(scene, options: RunOptions, config: BackendConfig, selected=None
         raise InputError(f"Cannot create a job folder in {cache_dir}: {err.strerror or err}") from None
     try:
         cameras = scene_reader.read_cameras(scene, job_dir, options.selected_only, selected)
+        cameras = [c for c in cameras if c.name not in set(unseen)]
         job = Job(cameras=cameras, bbox=bbox, voxel_size=options.voxel_size, cube_size=options.cube_size,
                   params=options.params, device=config.device, weights=config.weights, base_dir=job_dir)
         job.save(os.path.join(job_dir, "job.json"))

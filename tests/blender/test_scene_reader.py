@@ -131,3 +131,12 @@ def test_common_view_volume(empty_scene, addon, prefs, tmp_path):
     prefs.backend_python = make_fake_backend(tmp_path, "done")
     prepared = rc.prepare_job(empty_scene, opts, addon.operators.preferences.backend_config(bpy.context))
     np.testing.assert_allclose(prepared.job.bbox, bbox)
+
+
+def test_cameras_not_seeing_the_volume_are_left_out(empty_scene, addon, tmp_path):
+    cams, _ = ring_scene(empty_scene, tmp_path, n=5)
+    cams[4].rotation_euler.rotate_axis("X", 3.0)  # looks away
+    bpy.context.view_layer.update()
+    prepared = _prepare(addon, empty_scene)
+    assert [c.name for c in prepared.job.cameras] == ["view00", "view01", "view02", "view03"]
+    assert any("left out: view04" in w for w in prepared.warnings)
