@@ -63,3 +63,10 @@ def empty_scene(addon):
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     bpy.context.window_manager.surfacenet.message = ""
     return bpy.context.scene
+
+
+@pytest.fixture(autouse=True)
+def _never_torch():
+    """Blender's Python must never import torch: checked after every test."""
+    yield
+    assert "torch" not in sys.modules, "torch was imported into Blender's Python"
