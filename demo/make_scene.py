@@ -105,7 +105,7 @@ def build_scene(out_dir: str, n_cameras: int = 24, width: int = 320, height: int
     if obj_kind == "sphere":
         bpy.ops.mesh.primitive_uv_sphere_add(radius=0.5, location=(0, 0, 0.5), segments=48, ring_count=24)
     elif obj_kind == "monkey":
-        bpy.ops.mesh.primitive_monkey_add(size=1.0, location=(0, 0, 0.55))
+        bpy.ops.mesh.primitive_monkey_add(size=1.0, location=(0, 0, 0.5))
         bpy.ops.object.shade_smooth()
     else:
         bpy.ops.mesh.primitive_cube_add(size=0.8, location=(0, 0, 0.4))
@@ -176,7 +176,7 @@ def build_scene(out_dir: str, n_cameras: int = 24, width: int = 320, height: int
     bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0, 0, 0.5))
     vol = bpy.context.active_object
     vol.name = "Volume"
-    vol.scale = (1.2, 1.2, 1.1)
+    vol.scale = (1.5, 1.5, 1.1)
     vol.display_type = "WIRE"
     vol.hide_render = True
     scene.camera = bpy.data.objects[names[0]]
