@@ -16,7 +16,6 @@ import time
 
 import bpy
 import numpy as np
-from bpy.props import PointerProperty
 
 from ..surfacenet_addon.errors import InputError, SurfaceNetError
 from . import result_object, worker_run

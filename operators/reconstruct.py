@@ -20,7 +20,6 @@ import time
 from dataclasses import dataclass, field
 
 import bpy
-import numpy as np
 
 from ..surfacenet_addon.errors import Cancelled, InputError, ResourceError, SurfaceNetError
 from ..surfacenet_addon.job import Job, Params
@@ -51,8 +50,8 @@ def options_from_scene(scene) -> RunOptions:
     s = scene.surfacenet
     return RunOptions(
         voxel_size=float(s.voxel_size), cube_size=int(s.cube_size), params=live.params_of(s),
-        volume=s.volume_object, use_frusta=s.volume_mode == "FRUSTA", selected_only=bool(s.use_selected_cameras), replace=bool(s.replace_previous),
-        radius=float(s.point_radius),
+        volume=s.volume_object, use_frusta=s.volume_mode == "FRUSTA", selected_only=bool(s.use_selected_cameras),
+        replace=bool(s.replace_previous), radius=float(s.point_radius),
     )
 
 
@@ -88,7 +87,10 @@ def run_name_for(scene) -> str:
 
 
 def check_scene(scene, options: RunOptions, selected=None):
-    """All checks on the scene, writing nothing. Returns (cameras, bbox, volume, estimate)."""
+    """All checks on the scene, writing nothing.
+
+    Returns (cameras, bbox, volume name, estimate, names of the cameras that miss the volume).
+    """
     if not options.voxel_size > 0:
         raise InputError(f"The voxel size must be positive, got {options.voxel_size}")
     options.params.validate()

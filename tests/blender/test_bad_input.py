@@ -1,13 +1,11 @@
 """Every bad input gives a clear message and leaves the scene as it was."""
-import math
 import os
 import sys
 
 import bpy
 import pytest
 
-from blender_helpers import (add_camera, add_volume, make_fake_backend, ring_scene, scene_fingerprint,
-                             write_png)
+from blender_helpers import add_volume, make_fake_backend, ring_scene, scene_fingerprint
 
 
 def _fails(scene, match):

@@ -1,9 +1,7 @@
 """Live tweaking stays interactive: τ and γ on 1 M candidate voxels update in well under a second."""
 import time
 
-import bpy
 import numpy as np
-import pytest
 
 from blender_helpers import needs_extraction
 

@@ -3,7 +3,6 @@ name only properties and operators that exist; the grid summary shows the estima
 import re
 
 import bpy
-import pytest
 
 from blender_helpers import make_fake_backend, needs_extraction, ring_scene
 

@@ -7,7 +7,7 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_helpers import add_camera, make_fake_backend, ring_scene, scene_fingerprint, write_png
+from blender_helpers import make_fake_backend, ring_scene, scene_fingerprint, write_png
 
 
 def _prepare(addon, scene):
