@@ -1,0 +1,91 @@
+"""Training configuration: one dataclass, read from / written to JSON.
+
+Choices (see docs/MODEL_CARD.md for the run that produced the shipped weights):
+- pos_weight 0.96: the authors' fixed class balance (positives weigh 0.96, empty voxels
+  0.04). Surface voxels are ~3–5 % of a 32³ cube, so this is close to the paper's
+  α = mean fraction of empty voxels, and it does not jitter from batch to batch.
+- n_pairs 2 on a CPU: the paper averages N_v^train = 6 pairs before the loss, but every pair
+  is a full forward and backward pass. With ~2 CPU cores, 2 pairs per cube sees 3× more
+  distinct cubes per hour while still teaching the network that its outputs are fused over
+  pairs (and one occluded pair does not have to carry a voxel alone). Use 6 on a GPU.
+- width 0.5 on a CPU: the probe in ../shared/NOTES.md found half width learning as well per
+  sample at 2.8× the speed. 1.0 is the paper's network.
+- SGD with Nesterov momentum 0.9, L2 1e-4 (the paper), linear warm-up then cosine decay.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+
+from .samples import SampleConfig
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run needs; stored in every checkpoint."""
+
+    width: float = 0.5
+    """SurfaceNet width multiplier (1.0 = paper)."""
+    batch: int = 4
+    """Cubes per step (each with n_pairs view pairs, so batch·n_pairs network inputs)."""
+    steps: int = 20000
+    """Total optimiser steps (the cosine schedule ends here)."""
+    lr: float = 0.05
+    """Peak learning rate."""
+    lr_min_ratio: float = 0.05
+    """Final learning rate as a fraction of lr."""
+    warmup: int = 100
+    """Linear warm-up steps."""
+    momentum: float = 0.9
+    """Nesterov momentum."""
+    weight_decay: float = 1e-4
+    """L2 penalty."""
+    optimizer: str = "sgd"
+    """sgd (Nesterov) or adam."""
+    pos_weight: float = 0.96
+    """Class balance α: weight of surface voxels; empty voxels weigh 1 − α."""
+    seed: int = 0
+    """Training scenes are seeds seed·10⁷ + rank·10⁶ + i; validation scenes 10⁹ + i."""
+    pool: int = 4
+    """Rendered scenes held at once; batches draw cubes from all of them."""
+    refresh: int = 8
+    """Steps between replacing the oldest scene of the pool by a new one."""
+    val_cubes: int = 48
+    """Fixed held-out validation cubes."""
+    val_pairs: int = 3
+    """View pairs fused per validation cube."""
+    val_every: int = 100
+    """Steps between validations."""
+    ckpt_minutes: float = 3.0
+    """Minutes between checkpoints (also written after every validation)."""
+    log_every: int = 10
+    """Steps between progress lines."""
+    tau: float = 0.7
+    """Probability threshold of the validation metrics."""
+    sample: SampleConfig = field(default_factory=SampleConfig)
+    """How cubes and view pairs are drawn."""
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["sample"]["image_sizes"] = [list(x) for x in self.sample.image_sizes]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        d = dict(d)
+        sample = dict(d.pop("sample", {}))
+        if "image_sizes" in sample:
+            sample["image_sizes"] = tuple(tuple(x) for x in sample["image_sizes"])
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown training config keys: {sorted(unknown)}")
+        sknown = {f.name for f in fields(SampleConfig)}
+        if set(sample) - sknown:
+            raise ValueError(f"unknown sample config keys: {sorted(set(sample) - sknown)}")
+        return cls(**d, sample=SampleConfig(**sample))
+
+    @classmethod
+    def load(cls, path: str) -> "TrainConfig":
+        with open(path) as f:
+            return cls.from_dict(json.load(f))

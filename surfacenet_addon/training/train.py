@@ -1,0 +1,454 @@
+"""The SurfaceNet training loop (paper sec. 3.2): class-balanced cross-entropy on the mean of
+the predictions of n_pairs view pairs per cube, SGD with Nesterov momentum and L2, bf16 +
+channels_last_3d on AMX CPUs (runtime.choose_runtime), resumable checkpoints, periodic
+validation on fixed held-out cubes, and torch.distributed (torchrun) data parallelism.
+
+RUN_DIR holds config.json, last.pt (checkpoint: model, optimiser, step, RNG states — plain
+dicts, loadable with torch.load(weights_only=True)), metrics.jsonl (one JSON line per
+validation) and best.pt (weights.save_weights, fp16) whenever the validation F improves.
+
+The data stream is a pure function of (seed, rank, step): the scene pool at step k and the
+cubes of step k are drawn from generators seeded by them, so a resumed run continues with
+exactly the batches an uninterrupted run would have seen.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import torch
+import torch.nn.functional as F
+
+from ..runtime import choose_runtime
+from ..surfacenet import SurfaceNet, SurfaceNetConfig
+from ..weights import save_weights
+from .config import TrainConfig
+from .samples import RenderedScene, SampleConfig, augmented_views, cube_inputs, make_batch, make_scene, sample_cube
+
+CKPT_FORMAT = "surfacenet-train-checkpoint"
+VAL_SEED = 10**9
+
+
+# ---------------------------------------------------------------------------------------------
+# Loss and metrics
+
+
+def fused_probability(model, x: torch.Tensor, runtime) -> torch.Tensor:
+    """x: (B, n_pairs, 6, s, s, s) → mean over pairs of the per-voxel probability (B, s, s, s)
+    float32."""
+    B, P = x.shape[:2]
+    inp = runtime.prepare_input(x.reshape(B * P, *x.shape[2:]))
+    with runtime.autocast():
+        logits = model(inp, logits=True)
+    p = torch.sigmoid(logits.float()).view(B, P, *x.shape[3:])
+    return p.mean(1)
+
+
+def balanced_bce(p: torch.Tensor, label: torch.Tensor, mask: torch.Tensor, pos_weight: float) -> torch.Tensor:
+    """Class-balanced cross-entropy −Σ [α y log p + (1 − α)(1 − y) log(1 − p)] over the voxels
+    of mask, divided by the total weight Σ [α y + (1 − α)(1 − y)] of those voxels (a weighted
+    mean: the minimiser is the paper's, and the gradient has the scale of a plain BCE, so
+    ordinary SGD learning rates apply). p, label, mask: (B, s, s, s)."""
+    p = p.clamp(1e-6, 1 - 1e-6)
+    y = label.float()
+    m = mask.float()
+    w = (pos_weight * y + (1 - pos_weight) * (1 - y)) * m
+    l = -(y * torch.log(p) + (1 - y) * torch.log1p(-p))
+    return (l * w).sum() / w.sum().clamp_min(1e-12)
+
+
+def _dilate(v: torch.Tensor) -> torch.Tensor:
+    return F.max_pool3d(v.float()[:, None], 3, 1, 1)[:, 0] > 0
+
+
+def surface_counts(p: torch.Tensor, label: torch.Tensor, mask: torch.Tensor, tau: float) -> torch.Tensor:
+    """Counts for per-voxel precision / recall with a 1-voxel tolerance (26-neighbourhood):
+    precision = predicted voxels next to a true surface voxel / predicted voxels; recall = true
+    surface voxels that count in the loss (mask) next to a predicted voxel / those voxels.
+    → tensor [tp_pred, n_pred, tp_gt, n_gt]."""
+    pred = p > tau
+    gt_seen = label & mask
+    return torch.stack([
+        (pred & _dilate(label)).sum(), pred.sum(), (gt_seen & _dilate(pred)).sum(), gt_seen.sum(),
+    ]).double()
+
+
+def prf(c: torch.Tensor) -> dict:
+    prec = float(c[0] / c[1]) if c[1] > 0 else 0.0
+    rec = float(c[2] / c[3]) if c[3] > 0 else 0.0
+    f = 2 * prec * rec / (prec + rec) if prec + rec > 0 else 0.0
+    return {"precision": prec, "recall": rec, "f": f}
+
+
+# ---------------------------------------------------------------------------------------------
+# Data
+
+
+def scene_seed(cfg: TrainConfig, rank: int, i: int) -> int:
+    return cfg.seed * 10**7 + rank * 10**6 + i
+
+
+class ScenePool:
+    """The pool of rendered scenes at a given step (a pure function of the step)."""
+
+    def __init__(self, cfg: TrainConfig, rank: int, device="cpu"):
+        self.cfg, self.rank, self.device = cfg, rank, device
+        self.cache: dict[int, RenderedScene] = {}
+        self.render_s = 0.0
+
+    def at(self, step: int) -> list[RenderedScene]:
+        last = step // self.cfg.refresh + self.cfg.pool
+        ids = list(range(last - self.cfg.pool, last))
+        for i in ids:
+            if i not in self.cache:
+                t0 = time.time()
+                self.cache[i] = make_scene(scene_seed(self.cfg, self.rank, i), self.cfg.sample, self.device)
+                self.render_s += time.time() - t0
+        for i in list(self.cache):
+            if i not in ids:
+                del self.cache[i]
+        return [self.cache[i] for i in ids]
+
+
+def batch_generator(cfg: TrainConfig, rank: int, step: int) -> torch.Generator:
+    return torch.Generator().manual_seed((cfg.seed * 1_000_003 + rank) * 10_000_019 + step)
+
+
+class BatchStream(torch.utils.data.IterableDataset):
+    """The batches of steps start, start + 1, … (each a pure function of its step), made in
+    a DataLoader worker process so that rendering overlaps the optimiser steps.
+    Yields (step, x, label, mask, cumulative render seconds)."""
+
+    def __init__(self, cfg: TrainConfig, rank: int, start: int, device="cpu"):
+        self.cfg, self.rank, self.start, self.device = cfg, rank, start, device
+
+    def __iter__(self):
+        pool = ScenePool(self.cfg, self.rank, self.device)
+        k = self.start
+        while True:
+            gen = batch_generator(self.cfg, self.rank, k)
+            x, label, mask = make_batch(pool.at(k), self.cfg.batch, self.cfg.sample, gen, self.device)
+            yield k, x, label, mask, pool.render_s
+            k += 1
+
+
+def batches(trainer, workers: int):
+    """Iterator over (step, x, label, mask, render_s) from trainer.step on."""
+    if workers <= 0 or trainer.data_device.type != "cpu":
+        pool = trainer.pool
+        k = trainer.step
+        while True:
+            gen = batch_generator(trainer.cfg, trainer.rank, k)
+            yield (k, *make_batch(pool.at(k), trainer.cfg.batch, trainer.cfg.sample, gen, trainer.data_device), pool.render_s)
+            k += 1
+    ds = BatchStream(trainer.cfg, trainer.rank, trainer.step)
+    yield from torch.utils.data.DataLoader(ds, batch_size=None, num_workers=workers, prefetch_factor=2)
+
+
+def validation_set(cfg: TrainConfig, device="cpu", per_scene: int = 4):
+    """Fixed held-out cubes from validation scenes (seeds 10⁹ + i, never used for training):
+    x (N, val_pairs, 6, s, s, s) float16, label, mask (N, s, s, s)."""
+    scfg = SampleConfig(**{**cfg.sample.__dict__, "n_pairs": cfg.val_pairs})
+    xs, labels, masks = [], [], []
+    i = 0
+    while sum(len(x) for x in xs) < cfg.val_cubes:
+        rs = make_scene(VAL_SEED + i, scfg, device)
+        gen = torch.Generator().manual_seed(VAL_SEED + i)
+        cubes = [c for c in (sample_cube(rs, scfg, gen) for _ in range(per_scene)) if c is not None]
+        cubes = cubes[: cfg.val_cubes - sum(len(x) for x in xs)]
+        i += 1
+        if not cubes:
+            continue
+        views = augmented_views(rs, scfg, gen, device)
+        xs.append(cube_inputs(views, cubes, scfg, None).half())
+        labels += [c.label[None] for c in cubes]
+        masks += [c.mask[None] for c in cubes]
+    return torch.cat(xs), torch.cat(labels).to(device), torch.cat(masks).to(device)
+
+
+@torch.no_grad()
+def validate(model, val, cfg: TrainConfig, runtime, chunk: int = 4) -> dict:
+    x, label, mask = val
+    was = model.training
+    model.eval()
+    counts = torch.zeros(4, dtype=torch.float64)
+    loss_sum, n = 0.0, 0
+    for i in range(0, len(x), chunk):
+        p = fused_probability(model, x[i : i + chunk].float(), runtime)
+        lb, mk = label[i : i + chunk].to(p.device), mask[i : i + chunk].to(p.device)
+        loss_sum += float(balanced_bce(p, lb, mk, cfg.pos_weight)) * len(p)
+        n += len(p)
+        counts += surface_counts(p, lb, mk, cfg.tau).cpu()
+    model.train(was)
+    return {"val_loss": loss_sum / max(n, 1), **{f"val_{k}": v for k, v in prf(counts).items()}}
+
+
+def trivial_baselines(val, cfg: TrainConfig) -> dict:
+    """Scores of predictors that know nothing: all-surface (p = 1) and the constant prior."""
+    x, label, mask = val
+    ones = torch.ones(label.shape)
+    prior = float((label & mask).sum() / mask.sum())
+    return {
+        "all_surface": prf(surface_counts(ones, label, mask, cfg.tau)),
+        "constant_prior_loss": float(balanced_bce(torch.full(label.shape, prior), label, mask, cfg.pos_weight)),
+        "best_constant_loss": float(balanced_bce(torch.full(label.shape, _best_constant(label, mask, cfg.pos_weight)), label, mask, cfg.pos_weight)),
+    }
+
+
+def _best_constant(label, mask, a) -> float:
+    npos = float((label & mask).sum())
+    nneg = float((~label & mask).sum())
+    return a * npos / (a * npos + (1 - a) * nneg)
+
+
+# ---------------------------------------------------------------------------------------------
+# Optimisation
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    t = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+    return cfg.lr * (cfg.lr_min_ratio + (1 - cfg.lr_min_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def make_optimizer(cfg: TrainConfig, model) -> torch.optim.Optimizer:
+    if cfg.optimizer == "adam":
+        return torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    return torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, nesterov=True, weight_decay=cfg.weight_decay)
+
+
+def train_step(model, opt, x, label, mask, cfg: TrainConfig, runtime, step: int) -> float:
+    for g in opt.param_groups:
+        g["lr"] = learning_rate(cfg, step)
+    p = fused_probability(model, x, runtime)
+    loss = balanced_bce(p, label.to(p.device), mask.to(p.device), cfg.pos_weight)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    return float(loss.detach())
+
+
+class Trainer:
+    """State of one training process (one rank)."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | None, device: str = "auto", rank: int = 0, world: int = 1,
+                 distributed: bool = False):
+        self.cfg, self.run_dir, self.rank, self.world = cfg, run_dir, rank, world
+        self.runtime = choose_runtime(device)
+        torch.manual_seed(cfg.seed * 1000 + rank)
+        self.net = SurfaceNet(SurfaceNetConfig(width=cfg.width))
+        self.net = self.runtime.prepare_model(self.net)
+        self.model = self.net
+        if distributed:
+            dev_ids = [self.runtime.device.index] if self.runtime.device.type == "cuda" else None
+            self.model = torch.nn.parallel.DistributedDataParallel(self.net, device_ids=dev_ids)
+        self.opt = make_optimizer(cfg, self.model)
+        self.step = 0
+        self.samples = 0
+        self.elapsed = 0.0
+        self.best_f = -1.0
+        data_dev = self.runtime.device
+        self.pool = ScenePool(cfg, rank, data_dev)
+        self.data_device = data_dev
+
+    # checkpoints -------------------------------------------------------------------------
+    def state(self) -> dict:
+        return {
+            "format": CKPT_FORMAT,
+            "config": self.cfg.to_dict(),
+            "model": {k: v.detach().cpu() for k, v in self.net.state_dict().items()},
+            "optimizer": self.opt.state_dict(),
+            "step": self.step,
+            "samples": self.samples,
+            "elapsed_s": self.elapsed,
+            "best_f": self.best_f,
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def save(self, path: str) -> None:
+        tmp = path + ".tmp"
+        torch.save(self.state(), tmp)
+        os.replace(tmp, path)
+
+    def load(self, path: str) -> None:
+        st = torch.load(path, map_location="cpu", weights_only=True)
+        if st.get("format") != CKPT_FORMAT:
+            raise ValueError(f"{path} is not a training checkpoint")
+        self.net.load_state_dict(st["model"])
+        self.opt.load_state_dict(st["optimizer"])
+        self.step, self.samples, self.elapsed, self.best_f = st["step"], st["samples"], st["elapsed_s"], st["best_f"]
+        torch.set_rng_state(st["torch_rng"])
+
+    # one step ----------------------------------------------------------------------------
+    def next_batch(self):
+        pool = self.pool.at(self.step)
+        gen = batch_generator(self.cfg, self.rank, self.step)
+        return make_batch(pool, self.cfg.batch, self.cfg.sample, gen, self.data_device)
+
+    def step_once(self) -> float:
+        x, label, mask = self.next_batch()
+        loss = train_step(self.model, self.opt, x, label, mask, self.cfg, self.runtime, self.step)
+        self.step += 1
+        self.samples += self.cfg.batch * self.world
+        return loss
+
+
+def log(msg: str) -> None:
+    print(time.strftime("%H:%M:%S ") + msg, flush=True)
+
+
+def fit(trainer: Trainer, steps: int, max_minutes: float | None = None, val=None, workers: int = 0) -> None:
+    """Train until `steps` (total) or max_minutes of wall time; validate, checkpoint, log.
+    workers > 0: make the batches in that many DataLoader processes (CPU only)."""
+    cfg, main_rank = trainer.cfg, trainer.rank == 0
+    run_dir = trainer.run_dir
+    t_start = time.time()
+    last_ckpt = time.time()
+    window_t, window_n, window_loss, window_data = time.time(), 0, 0.0, 0.0
+    render_s = window_render = 0.0
+    stream = batches(trainer, workers)
+    while trainer.step < steps:
+        if max_minutes is not None and time.time() - t_start > 60 * max_minutes:
+            break
+        t0 = time.time()
+        k, x, label, mask, render_s = next(stream)
+        assert k == trainer.step, (k, trainer.step)
+        t_data = time.time() - t0
+        loss = train_step(trainer.model, trainer.opt, x, label, mask, cfg, trainer.runtime, trainer.step)
+        trainer.step += 1
+        trainer.samples += cfg.batch * trainer.world
+        dt = time.time() - t0
+        trainer.elapsed += dt
+        window_n += 1
+        window_loss += loss
+        window_data += t_data
+        if main_rank and trainer.step % cfg.log_every == 0:
+            w = time.time() - window_t
+            log(
+                f"step {trainer.step}/{steps} loss {window_loss / window_n:.4f} lr {learning_rate(cfg, trainer.step):.4g} "
+                f"{window_n * cfg.batch * trainer.world / w:.2f} cubes/s "
+                f"({window_n * cfg.batch * cfg.sample.n_pairs * trainer.world / w:.1f} pairs/s, data {100 * window_data / w:.0f} %, "
+                f"rendering {100 * (render_s - window_render) / w:.0f} %) "
+                f"samples {trainer.samples} elapsed {trainer.elapsed / 60:.1f} min"
+            )
+            window_t, window_n, window_loss, window_data = time.time(), 0, 0.0, 0.0
+            window_render = render_s
+        if main_rank and run_dir and val is not None and (trainer.step % cfg.val_every == 0 or trainer.step == steps):
+            tv = time.time()
+            m = validate(trainer.net, val, cfg, trainer.runtime)
+            m.update(step=trainer.step, samples=trainer.samples, train_hours=trainer.elapsed / 3600, time=time.strftime("%Y-%m-%dT%H:%M:%S"))
+            improved = m["val_f"] > trainer.best_f
+            if improved:
+                trainer.best_f = m["val_f"]
+                save_weights(os.path.join(run_dir, "best.pt"), trainer.net, meta={
+                    "step": trainer.step, "samples": trainer.samples, "train_hours": trainer.elapsed / 3600,
+                    "val_f": m["val_f"], "val_precision": m["val_precision"], "val_recall": m["val_recall"],
+                    "val_loss": m["val_loss"], "s": cfg.sample.s, "tau": cfg.tau, "n_pairs": cfg.sample.n_pairs,
+                })
+            m["best"] = improved
+            with open(os.path.join(run_dir, "metrics.jsonl"), "a") as f:
+                f.write(json.dumps(m) + "\n")
+            log(f"val step {trainer.step}: loss {m['val_loss']:.4f} P {m['val_precision']:.3f} R {m['val_recall']:.3f} "
+                f"F {m['val_f']:.3f}{' (best)' if improved else ''} [{time.time() - tv:.0f} s]")
+            trainer.save(os.path.join(run_dir, "last.pt"))
+            last_ckpt = time.time()
+        if main_rank and run_dir and time.time() - last_ckpt > 60 * cfg.ckpt_minutes:
+            trainer.save(os.path.join(run_dir, "last.pt"))
+            last_ckpt = time.time()
+    if main_rank and run_dir:
+        trainer.save(os.path.join(run_dir, "last.pt"))
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="surfacenet_addon train", description="Train SurfaceNet on generated scenes.")
+    ap.add_argument("--config", help="JSON file of TrainConfig fields (defaults otherwise)")
+    ap.add_argument("--out", required=True, help="run directory (checkpoints, metrics, best.pt)")
+    ap.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt if it exists")
+    ap.add_argument("--steps", type=int, help="total steps (overrides the config)")
+    ap.add_argument("--width", type=float, help="network width multiplier (overrides the config)")
+    ap.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
+    ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = all cores)")
+    ap.add_argument("--workers", type=int, default=1, help="data processes (CPU; 0 = make batches in the training process)")
+    ap.add_argument("--max-minutes", type=float, help="stop after this much wall time (single process only)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="override a config field, e.g. lr=0.01 or sample.n_pairs=6")
+    return ap.parse_args(argv)
+
+
+def _apply_overrides(d: dict, sets: list[str]) -> dict:
+    for item in sets:
+        key, _, val = item.partition("=")
+        target = d
+        *path, leaf = key.split(".")
+        for k in path:
+            target = target[k]
+        target[leaf] = json.loads(val)
+    return d
+
+
+def main(argv: list[str]) -> int:
+    args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    # torchrun sets WORLD_SIZE / RANK / LOCAL_RANK / MASTER_ADDR / MASTER_PORT
+    distributed = "WORLD_SIZE" in os.environ
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    device = args.device
+    if distributed:
+        import torch.distributed as dist
+
+        backend = "nccl" if (device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())) else "gloo"
+        dist.init_process_group(backend)
+        if backend == "nccl":
+            local = int(os.environ.get("LOCAL_RANK", "0"))
+            torch.cuda.set_device(local)
+            device = f"cuda:{local}"
+    os.makedirs(args.out, exist_ok=True)
+    cfg_path = os.path.join(args.out, "config.json")
+    ckpt = os.path.join(args.out, "last.pt")
+    if args.resume and os.path.exists(ckpt):
+        d = torch.load(ckpt, map_location="cpu", weights_only=True)["config"]
+    elif args.config:
+        with open(args.config) as f:
+            d = json.load(f)
+    else:
+        d = TrainConfig().to_dict()
+    d = TrainConfig.from_dict(d).to_dict()
+    if args.steps:
+        d["steps"] = args.steps
+    if args.width:
+        d["width"] = args.width
+    cfg = TrainConfig.from_dict(_apply_overrides(d, args.set))
+    trainer = Trainer(cfg, args.out, device, rank, world, distributed)
+    if args.resume and os.path.exists(ckpt):
+        trainer.load(ckpt)
+        log(f"resumed from {ckpt} at step {trainer.step}")
+    if rank == 0:
+        with open(cfg_path, "w") as f:
+            json.dump(cfg.to_dict(), f, indent=1)
+        log(f"runtime {trainer.runtime.describe()} threads {torch.get_num_threads()} world {world} "
+            f"params {sum(p.numel() for p in trainer.net.parameters()) / 1e6:.2f} M config {json.dumps(cfg.to_dict())}")
+    val = None
+    if rank == 0:
+        t0 = time.time()
+        val = validation_set(cfg, trainer.data_device)
+        log(f"validation set: {len(val[0])} cubes in {time.time() - t0:.0f} s; trivial predictors {json.dumps(trivial_baselines(val, cfg))}")
+    fit(trainer, cfg.steps, None if distributed else args.max_minutes, val, args.workers)
+    if distributed:
+        import torch.distributed as dist
+
+        dist.destroy_process_group()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

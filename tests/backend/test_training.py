@@ -1,0 +1,217 @@
+"""Training pipeline: renderer and generator sanity, labels against the SDF, the loss falls,
+checkpoints round-trip, the torchrun path at world size 1, and a small network that learns."""
+import json
+import math
+import os
+import socket
+
+import pytest
+import torch
+
+from surfacenet_addon.training import samples as S
+from surfacenet_addon.training.config import TrainConfig
+from surfacenet_addon.training.renderer import render
+from surfacenet_addon.training.scene_generator import SPHERE, Rig, Scene, look_at, random_rig, random_scene, sdf
+from surfacenet_addon.training.train import (
+    Trainer, balanced_bce, fused_probability, main, prf, surface_counts, train_step, trivial_baselines, validate, validation_set,
+)
+from surfacenet_addon.weights import load_weights
+
+
+def sphere_scene(r=0.5, centre=(0.0, 0.0, 0.0)) -> Scene:
+    tex = [0, 8.0, 0.8, 0.2, 0.1, 0.1, 0.3, 0.9, 7, 1.0, 0.0, 20.0]
+    return Scene(
+        kind=torch.tensor([SPHERE]), center=torch.tensor([centre]), rot=torch.eye(3)[None],
+        size=torch.tensor([[r, 0, 0, 0]]), bump=torch.zeros(1, 7), tex=torch.tensor([tex]),
+    )
+
+
+def ring_rig(n=8, dist=3.0, W=65, H=65, f=80.0, el_deg=20.0) -> Rig:
+    az = torch.arange(n, dtype=torch.float64) * 2 * math.pi / n
+    el = torch.full((n,), math.radians(el_deg), dtype=torch.float64)
+    eye = torch.stack([dist * torch.cos(el) * torch.cos(az), dist * torch.cos(el) * torch.sin(az), dist * torch.sin(el)], -1)
+    R, t = look_at(eye, torch.zeros_like(eye))
+    K = torch.tensor([[f, 0, W / 2], [0, f, H / 2], [0, 0, 1]], dtype=torch.float64).expand(n, 3, 3).clone()
+    return Rig(K, R, t, W, H, "ring")
+
+
+def small_config(**kw) -> TrainConfig:
+    cfg = TrainConfig(width=0.25, batch=4, steps=200, lr=0.05, warmup=10, pool=3, refresh=8, val_cubes=16, val_pairs=2,
+                      val_every=10**9, log_every=10**9)
+    cfg.sample = S.SampleConfig(s=16, n_pairs=2, max_views=6, image_sizes=((96, 96), (112, 84)))
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return cfg
+
+
+def test_sphere_depth_at_centre_pixel_is_analytic():
+    r, dist = 0.5, 3.0
+    rs = S.render_scene(sphere_scene(r), ring_rig(2, dist), seed=0, noise_sigma=0.0)
+    d = rs.renders.depth
+    assert d.shape == (2, 65, 65)
+    assert abs(float(d[0, 32, 32]) - (dist - r)) < 2e-3
+    assert math.isinf(float(d[0, 0, 0]))  # the corner ray misses the sphere
+    img = rs.renders.images
+    assert img.dtype == torch.uint8 and img.shape == (2, 65, 65, 3)
+    assert img[0, 32, 32].float().std() > 0 or img[0, 32, 32].float().sum() > 0
+
+
+def test_generator_and_renders_are_reproducible_from_the_seed():
+    a, b, c = random_scene(11), random_scene(11), random_scene(12)
+    assert torch.equal(a.center, b.center) and torch.equal(a.tex, b.tex)
+    assert not (a.center.shape == c.center.shape and torch.equal(a.center, c.center))
+    rig = random_rig(11, max_views=3, sizes=((64, 48),))
+    assert torch.equal(rig.R, random_rig(11, max_views=3, sizes=((64, 48),)).R)
+    ra, rb = render(a, rig, 11), render(b, rig, 11)
+    assert torch.equal(ra.images, rb.images)
+    cfg = S.SampleConfig(s=16, max_views=3, image_sizes=((64, 48),))
+    rs = S.make_scene(11, cfg)
+    c1 = S.sample_cube(rs, cfg, torch.Generator().manual_seed(3))
+    c2 = S.sample_cube(rs, cfg, torch.Generator().manual_seed(3))
+    assert c1 is not None and torch.equal(c1.centers, c2.centers) and torch.equal(c1.label, c2.label)
+    assert torch.equal(c1.pairs, c2.pairs)
+
+
+def test_labels_lie_within_half_a_voxel_of_the_sphere():
+    r = 0.5
+    rs = S.render_scene(sphere_scene(r), ring_rig(8), seed=0)
+    cfg = S.SampleConfig(s=16, offset_p=0.0, occluded_pair_p=0.0)
+    gen = torch.Generator().manual_seed(0)
+    n = 0
+    for _ in range(5):
+        c = S.sample_cube(rs, cfg, gen)
+        assert c is not None
+        radial = (c.centers.norm(dim=-1) - r).abs()
+        assert c.label.any()
+        assert float(radial[c.label].max()) < c.voxel / 2 + 1e-4
+        assert bool(c.label[radial < c.voxel / 2 - 1e-4].all())
+        # the loss ignores only surface voxels (never empty ones)
+        assert bool(c.mask[~c.label].all())
+        n += int(c.label.sum())
+    assert n > 0
+
+
+def test_surface_voxels_no_pair_sees_are_left_out_of_the_loss():
+    # cameras on one side only (a half ring): the far side of the sphere is seen by no view
+    rig = ring_rig(8)
+    keep = torch.arange(0, 3)
+    rig = Rig(rig.K[keep], rig.R[keep], rig.t[keep], rig.width, rig.height)
+    rs = S.render_scene(sphere_scene(0.3), rig, seed=0)
+    cfg = S.SampleConfig(s=16, offset_p=0.0, occluded_pair_p=0.0, footprint_min=4.0, footprint_max=5.0, jitter=0.0)
+    c = S.sample_cube(rs, cfg, torch.Generator().manual_seed(1))
+    centres = c.centers.reshape(-1, 3)
+    towards = rig.centers.mean(0)
+    facing = (centres @ (towards / towards.norm())).view(c.label.shape)
+    hidden = c.label & (facing < -0.1)
+    assert hidden.any()
+    assert not bool(c.mask[hidden].any())
+    assert bool(c.mask[c.label & (facing > 0.1)].float().mean() > 0.8)
+
+
+def test_batch_shapes_and_balanced_loss():
+    cfg = S.SampleConfig(s=16, n_pairs=3, max_views=5, image_sizes=((80, 64),))
+    pool = [S.make_scene(i, cfg) for i in range(2)]
+    x, label, mask = S.make_batch(pool, 3, cfg, torch.Generator().manual_seed(0))
+    assert x.shape == (3, 3, 6, 16, 16, 16) and label.shape == (3, 16, 16, 16) and mask.dtype == torch.bool
+    assert label.any()
+    p = torch.full(label.shape, 0.5)
+    assert float(balanced_bce(p, label, mask, 0.96)) == pytest.approx(math.log(2), rel=1e-5)
+    # a voxel outside the mask does not count; positives weigh α, negatives 1 − α
+    q = torch.where(label, torch.full_like(p, 0.9), torch.full_like(p, 0.5))
+    npos, nneg = float((label & mask).sum()), float((~label & mask).sum())
+    expect = (0.96 * npos * -math.log(0.9) + 0.04 * nneg * math.log(2)) / (0.96 * npos + 0.04 * nneg)
+    assert float(balanced_bce(q, label, mask, 0.96)) == pytest.approx(expect, rel=1e-4)
+    c = surface_counts(label.float(), label, mask, 0.7)
+    assert prf(c)["f"] == pytest.approx(1.0)
+
+
+def _fixed_batches(cfg, n):
+    tr = Trainer(cfg, None, "cpu")
+    batches = []
+    for k in range(n):
+        tr.step = k * cfg.refresh
+        batches.append(tr.next_batch())
+    return batches
+
+
+def test_training_lowers_the_loss_on_a_small_fixed_set():
+    torch.manual_seed(0)
+    cfg = small_config(lr=0.05, warmup=5, steps=60, optimizer="sgd")
+    batches = _fixed_batches(cfg, 2)
+    tr = Trainer(cfg, None, "cpu")
+
+    def total():
+        tr.net.eval()
+        with torch.no_grad():
+            v = sum(float(balanced_bce(fused_probability(tr.net, x, tr.runtime), l, m, cfg.pos_weight)) for x, l, m in batches)
+        tr.net.train()
+        return v
+
+    before = total()
+    for step in range(40):
+        x, l, m = batches[step % 2]
+        train_step(tr.model, tr.opt, x, l, m, cfg, tr.runtime, step)
+    after = total()
+    assert after < 0.8 * before, (before, after)
+
+
+def test_checkpoint_round_trip_resumes_identically(tmp_path):
+    cfg = small_config(batch=2, steps=10)
+    a = Trainer(cfg, str(tmp_path), "cpu")
+    for _ in range(2):
+        a.step_once()
+    path = str(tmp_path / "last.pt")
+    a.save(path)
+    blob = torch.load(path, weights_only=True)  # plain dicts only
+    assert blob["step"] == 2
+    b = Trainer(cfg, str(tmp_path), "cpu")
+    b.load(path)
+    la, lb = a.step_once(), b.step_once()
+    assert la == pytest.approx(lb, rel=1e-6, abs=1e-7)
+    for (k, pa), pb in zip(a.net.state_dict().items(), b.net.state_dict().values()):
+        assert torch.allclose(pa.float(), pb.float(), atol=1e-6), k
+
+
+def _free_port():
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_cli_with_torchrun_environment_gloo_world_size_1_and_resume(tmp_path, monkeypatch):
+    cfg = small_config(batch=2, steps=2, val_cubes=2, val_every=2, log_every=1)
+    cfg_file = tmp_path / "cfg.json"
+    cfg_file.write_text(json.dumps(cfg.to_dict()))
+    out = tmp_path / "run"
+    monkeypatch.setenv("MASTER_ADDR", "127.0.0.1")
+    monkeypatch.setenv("MASTER_PORT", str(_free_port()))
+    monkeypatch.setenv("RANK", "0")
+    monkeypatch.setenv("LOCAL_RANK", "0")
+    monkeypatch.setenv("WORLD_SIZE", "1")
+    assert main(["--config", str(cfg_file), "--out", str(out), "--device", "cpu"]) == 0
+    assert (out / "last.pt").exists() and (out / "best.pt").exists()
+    lines = (out / "metrics.jsonl").read_text().splitlines()
+    assert json.loads(lines[-1])["step"] == 2
+    model, meta = load_weights(str(out / "best.pt"))
+    assert model.config.width == 0.25 and meta["step"] == 2
+    monkeypatch.setenv("MASTER_PORT", str(_free_port()))
+    assert main(["--out", str(out), "--resume", "--steps", "4", "--device", "cpu"]) == 0
+    assert torch.load(str(out / "last.pt"), weights_only=True)["step"] == 4
+
+
+def test_a_small_surfacenet_learns_to_beat_trivial_predictors():
+    """The issue-2 learning test: width 0.25 at s = 16, trained here for a bounded number of
+    steps on generated cubes, must clearly beat the all-surface predictor's F-score and the
+    best constant predictor's loss on held-out validation cubes."""
+    torch.manual_seed(0)
+    cfg = small_config(steps=150, lr=0.05, warmup=10, optimizer="sgd")
+    tr = Trainer(cfg, None, "cpu")
+    val = validation_set(cfg, "cpu")
+    base = trivial_baselines(val, cfg)
+    while tr.step < cfg.steps:
+        tr.step_once()
+    m = validate(tr.net, val, cfg, tr.runtime)
+    assert m["val_loss"] < 0.85 * base["best_constant_loss"], (m, base)
+    assert m["val_f"] > base["all_surface"]["f"] + 0.1, (m, base)
