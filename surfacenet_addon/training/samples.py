@@ -77,7 +77,7 @@ class RenderedScene:
     rig: Rig
     renders: Renders
     depth_pooled: torch.Tensor
-    """(V, H, W) 3×3 max-pooled depth (inf kept where nothing was hit)."""
+    """(V, H, W) 3×3 max-pooled finite depth (1e6 where nothing near was hit)."""
 
 
 def make_scene(seed: int, cfg: SampleConfig, device="cpu") -> RenderedScene:
@@ -90,8 +90,12 @@ def make_scene(seed: int, cfg: SampleConfig, device="cpu") -> RenderedScene:
 def render_scene(scene: Scene, rig: Rig, seed: int = 0, noise_sigma: float | None = None) -> RenderedScene:
     """Render a given scene from a given rig (lighting and noise drawn from seed)."""
     r = render(scene, rig, seed, noise_sigma)
-    d = torch.where(torch.isfinite(r.depth), r.depth, torch.full_like(r.depth, 1e6))
+    # max over the finite depths of each 3×3 neighbourhood (no hit anywhere near: 1e6), so
+    # grazing surfaces stay visible but the background never leaks through a silhouette
+    fin = torch.isfinite(r.depth)
+    d = torch.where(fin, r.depth, torch.full_like(r.depth, -1.0))
     dp = F.max_pool2d(d[:, None], 3, 1, 1)[:, 0]
+    dp = torch.where(dp < 0, torch.full_like(dp, 1e6), dp)
     return RenderedScene(scene, rig, r, dp)
 
 

@@ -18,6 +18,15 @@ from surfacenet_addon.training.train import (
 from surfacenet_addon.weights import load_weights
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """These tests are many small ops: one thread is faster on a shared 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def sphere_scene(r=0.5, centre=(0.0, 0.0, 0.0)) -> Scene:
     tex = [0, 8.0, 0.8, 0.2, 0.1, 0.1, 0.3, 0.9, 7, 1.0, 0.0, 20.0]
     return Scene(
@@ -97,7 +106,8 @@ def test_surface_voxels_no_pair_sees_are_left_out_of_the_loss():
     keep = torch.arange(0, 3)
     rig = Rig(rig.K[keep], rig.R[keep], rig.t[keep], rig.width, rig.height)
     rs = S.render_scene(sphere_scene(0.3), rig, seed=0)
-    cfg = S.SampleConfig(s=16, offset_p=0.0, occluded_pair_p=0.0, footprint_min=4.0, footprint_max=5.0, jitter=0.0)
+    # 32 voxels of ~0.04 around a surface point span the whole sphere (diameter 0.6)
+    cfg = S.SampleConfig(s=32, offset_p=0.0, occluded_pair_p=0.0, footprint_min=1.2, footprint_max=1.3, jitter=0.0)
     c = S.sample_cube(rs, cfg, torch.Generator().manual_seed(1))
     centres = c.centers.reshape(-1, 3)
     towards = rig.centers.mean(0)
