@@ -67,6 +67,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--method", default="surfacenet", choices=["surfacenet", "photo-consistency"],
                    help="photo-consistency: the classical baseline, for comparisons")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--shard", default="0/1", metavar="I/N",
+                   help="compute only shard I of N (0-based); join the parts with 'merge'")
+
+    m = sub.add_parser("merge", help="join the caches of a sharded run and extract the points")
+    m.add_argument("parts", nargs="+", help="the N shard caches (.npz)")
+    m.add_argument("--out", default="points.ply")
+    m.add_argument("--cache", help="merged cache (default: next to --out, .npz)")
+    m.add_argument("--tau", type=float, default=0.7)
+    m.add_argument("--gamma", type=float, default=0.8)
+    m.add_argument("--beta", type=float, default=None)
+    m.add_argument("--adaptive", action="store_true")
+    m.add_argument("--nv", type=int, default=None, help="view pairs to fuse (default: all the cache has)")
 
     e = sub.add_parser("evaluate", help="DTU-style accuracy and completeness against reference points")
     e.add_argument("points", help="reconstructed PLY")
@@ -110,9 +122,14 @@ def cmd_reconstruct(a) -> int:
         device=a.device, weights=a.weights,
         outputs={"ply": out, "cache": cache, "report": report},
     )
+    try:
+        shard = tuple(int(x) for x in a.shard.split("/"))
+        assert len(shard) == 2
+    except (ValueError, AssertionError):
+        raise SurfaceNetError(f"--shard must look like I/N (e.g. 0/4), got {a.shard!r}") from None
     rec = reconstruct(
         job,
-        RunOptions(precision=a.precision, threads=a.threads, method=a.method),
+        RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard),
         progress=None if a.quiet else _progress_bar(),
         log=None if a.quiet else (lambda m: print(m, file=sys.stderr)),
     )
@@ -129,6 +146,25 @@ def cmd_reconstruct(a) -> int:
         print(f"wrote {paths['ply']}", file=sys.stderr)
     if not a.report and os.path.exists(report):
         pass  # the report sits next to the PLY; --report only chooses another place
+    return 0
+
+
+def cmd_merge(a) -> int:
+    from .job import Params
+    from .ply import write_ply
+    from .result_cache import load_cache, save_cache
+    from .shards import merge_caches
+    from .surface_extraction import extract_surface
+
+    cache = merge_caches([load_cache(p) for p in a.parts])
+    beta = a.beta if a.beta is not None else (6.0 if a.adaptive else None)
+    params = Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv or cache.n_pairs)
+    params.validate()
+    surface = extract_surface(cache, params)
+    out = os.path.abspath(a.out)
+    save_cache(cache, os.path.abspath(a.cache) if a.cache else os.path.splitext(out)[0] + ".npz")
+    write_ply(out, surface.points, surface.colors)
+    print(f"merged {len(a.parts)} shards: {len(surface.points):,} points, wrote {out}", file=sys.stderr)
     return 0
 
 
@@ -159,6 +195,8 @@ def main(argv=None) -> int:
             return cmd_reconstruct(args)
         if args.command == "evaluate":
             return cmd_evaluate(args)
+        if args.command == "merge":
+            return cmd_merge(args)
     except Cancelled:
         print("cancelled", file=sys.stderr)
         return 3

@@ -50,6 +50,9 @@ class RunOptions:
     """Bytes the run may use; None: half of the available memory."""
     method: str = "surfacenet"
     """surfacenet, or photo-consistency (the classical baseline, for comparisons)."""
+    shard: tuple[int, int] = (0, 1)
+    """(i, n): run only every n-th batch of cubes, starting at batch i; `shards.merge_caches`
+    joins the n partial caches into exactly the single run's cache."""
 
 
 @dataclass
@@ -79,12 +82,14 @@ def estimate_memory(num_cubes: int, s: int, nv: int, image_bytes: float) -> floa
     return image_bytes + network + candidates * per_candidate * 2
 
 
-def _load_views(job: Job):
+def _load_views(job: Job, progress=None):
     images = []
-    for cam in job.cameras:
+    for i, cam in enumerate(job.cameras):
         if not cam.image_path:
             raise InputError(f"camera {cam.name!r} has no image")
         images.append(load_image(cam.image_path, expected_size=(cam.width, cam.height)))
+        if progress:
+            progress("load", i + 1, len(job.cameras))
     return images
 
 
@@ -151,7 +156,9 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         raise InputError("camera names must be unique")
 
     t0 = time.perf_counter()
+    progress("select", 0, 1)
     grid, origins, pairs, weights, counts = plan_cubes(job, options.pair_rule)
+    progress("select", 1, 1)
     s, nv = job.cube_size, job.params.nv
     image_bytes = sum(c.width * c.height * 3 * 4 for c in job.cameras)
     need = estimate_memory(len(origins), s, nv, image_bytes)
@@ -176,7 +183,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     else:
         raise InputError(f"unknown method {options.method!r} (surfacenet or photo-consistency)")
     model = runtime.prepare_model(model)
-    images = _load_views(job)
+    images = _load_views(job, progress)
     views = cvc_mod.ViewStack(
         images,
         np.stack([c.K for c in job.cameras]),
@@ -194,10 +201,19 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     n_cubes = len(origins)
     step = options.cubes_per_batch
     progress("network", 0, n_cubes)
+    shard_i, shard_n = options.shard
+    if not (shard_n >= 1 and 0 <= shard_i < shard_n):
+        raise InputError(f"shard must be I/N with 0 <= I < N, got {shard_i}/{shard_n}")
+    cube_done = np.zeros(n_cubes, bool)
     for a in range(0, n_cubes, step):
         if cancel():
             raise Cancelled("cancelled")
+        # Shards split by batch, not by cube, so each batch is computed exactly as in a
+        # single run (batch composition can change low-order bits of bf16 results).
+        if (a // step) % shard_n != shard_i:
+            continue
         b_idx = np.arange(a, min(a + step, n_cubes))
+        cube_done[b_idx] = True
         for c, cand in zip(b_idx, _process_batch(model, runtime, views, grid, origins[b_idx], pairs[b_idx], weights[b_idx], s, options, timings)):
             if cand is None:
                 continue
@@ -235,6 +251,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         voxel_rays=cat("rays", (0, 2 * P), np.int32),
         voxel_colors=cat("colors", (0, 3), np.uint8),
         camera_names=np.array(names),
+        cube_done=cube_done,
     )
     surface = extract_surface(cache, job.params)
     lap("extract", t0)
@@ -242,7 +259,8 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     report = {
         **counts,
         "cubes_rejected": 0,
-        "cubes_processed": int(n_cubes),
+        "cubes_processed": int(cube_done.sum()),
+        "shard": [shard_i, shard_n],
         "view_pairs": int((weights > 0).sum()),
         "candidate_voxels": int(len(cache.voxel_coords)),
         "points": int(len(surface.points)),

@@ -39,6 +39,7 @@ _DTYPES = {
     "voxel_rays": np.int32,
     "voxel_colors": np.uint8,
     "camera_names": np.str_,
+    "cube_done": np.bool_,
 }
 _SCALARS = {"version": int, "voxel_size": float, "floor": float, "cube_size": int, "cube_margin": int}
 
@@ -84,8 +85,13 @@ class ResultCache:
     """(V,) str view names, indexed by cube_pairs."""
     version: int = CACHE_VERSION
     """Cache format version."""
+    cube_done: np.ndarray | None = None
+    """(C,) bool the network ran on the cube (False: another shard's, or rejected early);
+    None when built means all."""
 
     def __post_init__(self):
+        if self.cube_done is None:
+            self.cube_done = np.ones(np.asarray(self.cube_origins).shape[:1], bool)
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name in _SCALARS:
@@ -134,6 +140,7 @@ def _shape_problems(c: ResultCache) -> list[str]:
         "voxel_pair_probs": (M, P),
         "voxel_rays": (M, 2 * P),
         "voxel_colors": (M, 3),
+        "cube_done": (C,),
     }
     out = []
     if c.cube_origins.ndim != 2 or c.cube_pairs.ndim != 3 or c.voxel_coords.ndim != 2:

@@ -16,7 +16,7 @@ from surfacenet_addon.result_cache import CACHE_VERSION, ResultCache, load_cache
 KEYS = {
     "version", "voxel_size", "floor", "origin", "grid_shape", "cube_size", "cube_margin", "cube_origins",
     "cube_pairs", "cube_pair_weights", "voxel_coords", "voxel_cube", "voxel_core", "voxel_pair_probs",
-    "voxel_rays", "voxel_colors", "camera_names",
+    "voxel_rays", "voxel_colors", "camera_names", "cube_done",
 }
 
 
