@@ -7,8 +7,10 @@ probabilities (the result cache); extract the surface with the job's τ, γ, β,
 """
 from __future__ import annotations
 
+import copy
 import json
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -50,6 +52,9 @@ class RunOptions:
     """Bytes the run may use; None: half of the available memory."""
     method: str = "surfacenet"
     """surfacenet, or photo-consistency (the classical baseline, for comparisons)."""
+    devices: list[str] | None = None
+    """Devices to spread batches over; None: the job's device, or every local GPU when the
+    job says auto and there are several."""
     shard: tuple[int, int] = (0, 1)
     """(i, n): run only every n-th batch of cubes, starting at batch i; `shards.merge_caches`
     joins the n partial caches into exactly the single run's cache."""
@@ -173,7 +178,9 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
 
     t0 = time.perf_counter()
     threads = set_threads(options.threads)
-    runtime = choose_runtime(job.device, options.precision)
+    devices = options.devices or _local_devices(job.device)
+    runtimes = [choose_runtime(d, options.precision) for d in devices]
+    runtime = runtimes[0]
     if options.method == "photo-consistency":
         from .photo_consistency import PhotoConsistency
 
@@ -182,15 +189,15 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         model, weights_meta = load_weights(job.weights, device="cpu")
     else:
         raise InputError(f"unknown method {options.method!r} (surfacenet or photo-consistency)")
-    model = runtime.prepare_model(model)
     images = _load_views(job, progress)
-    views = cvc_mod.ViewStack(
-        images,
-        np.stack([c.K for c in job.cameras]),
-        np.stack([c.R for c in job.cameras]),
-        np.stack([c.t for c in job.cameras]),
-        device=runtime.device,
-    )
+    K = np.stack([c.K for c in job.cameras])
+    R = np.stack([c.R for c in job.cameras])
+    t = np.stack([c.t for c in job.cameras])
+    # One model and one copy of the images per device; batches go round-robin.
+    workers = [
+        (rt.prepare_model(copy.deepcopy(model) if i else model), rt, cvc_mod.ViewStack(images, K, R, t, device=rt.device))
+        for i, rt in enumerate(runtimes)
+    ]
     del images
     lap("load", t0)
     if cancel():
@@ -200,21 +207,25 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     chunks = {k: [] for k in ("coords", "cube", "core", "probs", "rays", "colors")}
     n_cubes = len(origins)
     step = options.cubes_per_batch
-    progress("network", 0, n_cubes)
     shard_i, shard_n = options.shard
     if not (shard_n >= 1 and 0 <= shard_i < shard_n):
         raise InputError(f"shard must be I/N with 0 <= I < N, got {shard_i}/{shard_n}")
+    # Shards split by batch, not by cube, so each batch is computed exactly as in a single
+    # run (batch composition can change low-order bits of bf16 results).
+    batches = [np.arange(a, min(a + step, n_cubes)) for a in range(0, n_cubes, step)]
+    mine = [bi for bi in range(len(batches)) if bi % shard_n == shard_i]
     cube_done = np.zeros(n_cubes, bool)
-    for a in range(0, n_cubes, step):
-        if cancel():
-            raise Cancelled("cancelled")
-        # Shards split by batch, not by cube, so each batch is computed exactly as in a
-        # single run (batch composition can change low-order bits of bf16 results).
-        if (a // step) % shard_n != shard_i:
-            continue
-        b_idx = np.arange(a, min(a + step, n_cubes))
+    progress("network", 0, int(sum(len(batches[bi]) for bi in mine)))
+
+    def run_batch(j, bi):
+        model_j, rt_j, views_j = workers[j % len(workers)]
+        b_idx = batches[bi]
+        return _process_batch(model_j, rt_j, views_j, grid, origins[b_idx], pairs[b_idx], weights[b_idx], s, options, timings)
+
+    for bi, results in _map_in_order(run_batch, mine, len(workers), cancel):
+        b_idx = batches[bi]
         cube_done[b_idx] = True
-        for c, cand in zip(b_idx, _process_batch(model, runtime, views, grid, origins[b_idx], pairs[b_idx], weights[b_idx], s, options, timings)):
+        for c, cand in zip(b_idx, results):
             if cand is None:
                 continue
             local, probs, colors = cand
@@ -225,7 +236,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
             chunks["probs"].append(probs)
             chunks["rays"].append(_rays(job.cameras, grid.centers(coords), pairs[c]))
             chunks["colors"].append(colors)
-        progress("network", int(b_idx[-1]) + 1, n_cubes)
+        progress("network", int(cube_done.sum()), int(sum(len(batches[bi]) for bi in mine)))
 
     t0 = time.perf_counter()
     P = nv
@@ -270,6 +281,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         "cube_size": s,
         "params": {"tau": job.params.tau, "gamma": job.params.gamma, "beta": job.params.beta, "nv": nv},
         **runtime.describe(),
+        "devices": devices,
         "threads": threads,
         "method": options.method,
         "weights": job.weights or "shipped",
@@ -278,6 +290,44 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     }
     report["seconds"]["total"] = round(time.perf_counter() - t_start, 3)
     return Reconstruction(cache=cache, surface=surface, report=report)
+
+
+def _local_devices(device: str) -> list[str]:
+    if device == "auto" and torch.cuda.is_available() and torch.cuda.device_count() > 1:
+        return [f"cuda:{i}" for i in range(torch.cuda.device_count())]
+    return [device]
+
+
+def _map_in_order(fn, items, n_workers, cancel):
+    """Yield (item, fn(j, item)) in item order. With several workers, item j runs on worker
+    j % n_workers, each worker on its own thread (one thread per device: the kernels release
+    the GIL). cancel() is checked before each item is started and before each is returned."""
+    if n_workers == 1:
+        for j, item in enumerate(items):
+            if cancel():
+                raise Cancelled("cancelled")
+            yield item, fn(j, item)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    stop = threading.Event()
+
+    def guarded(j, item):
+        if stop.is_set() or cancel():
+            raise Cancelled("cancelled")
+        return fn(j, item)
+
+    pools = [ThreadPoolExecutor(max_workers=1) for _ in range(n_workers)]
+    try:
+        futures = [pools[j % n_workers].submit(guarded, j, item) for j, item in enumerate(items)]
+        for item, fut in zip(items, futures):
+            if cancel():
+                raise Cancelled("cancelled")
+            yield item, fut.result()
+    finally:
+        stop.set()
+        for p in pools:
+            p.shutdown(wait=True, cancel_futures=True)
 
 
 def _process_batch(model, runtime, views, grid, origins, pairs, weights, s, options, timings):

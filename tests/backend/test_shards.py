@@ -45,3 +45,15 @@ def test_three_shards_merge_to_the_single_run(tmp_path):
     other = dataclasses.replace(parts[1].cache, voxel_size=0.06)
     with pytest.raises(InputError, match="voxel_size differs"):
         merge_caches([parts[0].cache, other, parts[2].cache])
+
+
+def test_batches_spread_over_two_devices_give_the_single_run(tmp_path):
+    """The multi-GPU path (one thread and model per device, batches round-robin), exercised
+    with two CPU 'devices': the result must not depend on how batches were spread."""
+    job = tiny_scene(tmp_path, n_views=6, voxel_size=0.05)
+    job.weights = untrained_weights(tmp_path)
+    single = reconstruct(job, RunOptions(cubes_per_batch=1, threads=2))
+    double = reconstruct(job, RunOptions(cubes_per_batch=1, threads=2, devices=["cpu", "cpu"]))
+    assert double.report["devices"] == ["cpu", "cpu"]
+    for f in dataclasses.fields(single.cache):
+        assert np.array_equal(np.asarray(getattr(double.cache, f.name)), np.asarray(getattr(single.cache, f.name))), f.name
