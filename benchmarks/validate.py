@@ -397,7 +397,8 @@ def format_nerf(res: dict) -> str:
 
 
 def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = False, nerf: str | None = None,
-             threads: int | None = None, device: str = "auto", methods=METHODS, log=None) -> dict:
+             threads: int | None = None, device: str = "auto", methods=METHODS, log=None,
+             nerf_views: int = 30, nerf_grid: int = 160) -> dict:
     """Run everything; returns the summary dict (also written to out/summary.json)."""
     from surfacenet_addon.evaluation import load_reference
     from surfacenet_addon.job import load_job
@@ -429,7 +430,8 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
                 entry["methods"][method] = {"metrics": row, "report": rep}
                 table.append((name, method, row))
                 log(format_table([(name, method, row)]).splitlines()[-1])
-            if ablation and "error" not in entry["methods"].get("trained", {}).get("report", {"error": 1}):
+            trained_ok = "trained" in entry["methods"] and "error" not in entry["methods"]["trained"]["report"]
+            if ablation and trained_ok:
                 cache = os.path.join(out, name, "trained.npz")
                 abl_rows[name] = ablate_cache(cache, ref, ablation_settings())
                 ply = os.path.join(out, name, "trained_s64.ply")
@@ -468,7 +470,7 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
                                      + [("mean", "s=32", s32), ("mean", "s=64", s64)],
                                      "Cube size (trained, τ=0.7, γ=0.8)"))
         if nerf:
-            summary["nerf"] = nerf_check(nerf, out, weights, threads=threads, device=device, log=log)
+            summary["nerf"] = nerf_check(nerf, out, weights, nerf_views, nerf_grid, threads=threads, device=device, log=log)
             text.append(format_nerf(summary["nerf"]))
         summary["table"] = "\n\n".join(text)
         _write(summary, out)
@@ -494,6 +496,9 @@ def main(argv=None) -> int:
     p.add_argument("--ablation", action="store_true", help="τ × γ, β and s = 32 vs 64")
     p.add_argument("--nerf", nargs="?", const=DEFAULT_NERF, default=None,
                    help="also measure the lego silhouettes (default path: ../shared/data/nerf_synthetic_lego)")
+    p.add_argument("--nerf-views", type=int, default=30, help="views the lego is reconstructed from")
+    p.add_argument("--nerf-grid", type=int, default=160,
+                   help="voxels along the lego's longest side (160: a voxel spans ~4 px at 800×800)")
     p.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {','.join(METHODS)}")
     p.add_argument("--threads", type=int, default=None, help="torch threads per run (default: all cores)")
     p.add_argument("--device", default="auto")
@@ -518,7 +523,8 @@ def main(argv=None) -> int:
         return 2
     t0 = time.perf_counter()
     summary = validate(scenes, os.path.abspath(a.out), a.weights, a.ablation, a.nerf, a.threads, a.device, methods,
-                       log=lambda m: print(m, file=sys.stderr, flush=True))
+                       log=lambda m: print(m, file=sys.stderr, flush=True), nerf_views=a.nerf_views,
+                       nerf_grid=a.nerf_grid)
     print(summary["table"])
     print(f"\n{len(scenes)} scenes in {time.perf_counter() - t0:.0f} s; wrote {os.path.join(a.out, 'summary.json')}",
           file=sys.stderr)
