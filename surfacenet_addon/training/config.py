@@ -34,6 +34,9 @@ class TrainConfig:
     """Peak learning rate."""
     lr_min_ratio: float = 0.05
     """Final learning rate as a fraction of lr."""
+    lr_hours: float = 0.0
+    """> 0: run the cosine schedule over this many training hours instead of `steps`, and
+    stop when they are spent (steps is then only a cap)."""
     warmup: int = 100
     """Linear warm-up steps."""
     momentum: float = 0.9

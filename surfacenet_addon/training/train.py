@@ -209,10 +209,18 @@ def _best_constant(label, mask, a) -> float:
 # Optimisation
 
 
-def learning_rate(cfg: TrainConfig, step: int) -> float:
+def schedule_progress(cfg: TrainConfig, step: int, hours: float = 0.0) -> float:
+    """Fraction of the cosine schedule done: by steps, or by training hours when
+    cfg.lr_hours > 0 (for a run that must end at a wall-clock deadline)."""
+    if cfg.lr_hours > 0:
+        return min(1.0, hours / cfg.lr_hours)
+    return min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+
+
+def learning_rate(cfg: TrainConfig, step: int, hours: float = 0.0) -> float:
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
-    t = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+    t = schedule_progress(cfg, step, hours)
     return cfg.lr * (cfg.lr_min_ratio + (1 - cfg.lr_min_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
@@ -222,9 +230,9 @@ def make_optimizer(cfg: TrainConfig, model) -> torch.optim.Optimizer:
     return torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, nesterov=True, weight_decay=cfg.weight_decay)
 
 
-def train_step(model, opt, x, label, mask, cfg: TrainConfig, runtime, step: int) -> float:
+def train_step(model, opt, x, label, mask, cfg: TrainConfig, runtime, step: int, hours: float = 0.0) -> float:
     for g in opt.param_groups:
-        g["lr"] = learning_rate(cfg, step)
+        g["lr"] = learning_rate(cfg, step, hours)
     p = fused_probability(model, x, runtime)
     loss = balanced_bce(p, label.to(p.device), mask.to(p.device), cfg.pos_weight)
     opt.zero_grad(set_to_none=True)
@@ -313,13 +321,15 @@ def fit(trainer: Trainer, steps: int, max_minutes: float | None = None, val=None
     render_s = window_render = 0.0
     stream = batches(trainer, workers)
     while trainer.step < steps:
+        if cfg.lr_hours > 0 and trainer.elapsed / 3600 >= cfg.lr_hours:
+            break
         if max_minutes is not None and time.time() - t_start > 60 * max_minutes:
             break
         t0 = time.time()
         k, x, label, mask, render_s = next(stream)
         assert k == trainer.step, (k, trainer.step)
         t_data = time.time() - t0
-        loss = train_step(trainer.model, trainer.opt, x, label, mask, cfg, trainer.runtime, trainer.step)
+        loss = train_step(trainer.model, trainer.opt, x, label, mask, cfg, trainer.runtime, trainer.step, trainer.elapsed / 3600)
         trainer.step += 1
         trainer.samples += cfg.batch * trainer.world
         dt = time.time() - t0
@@ -330,7 +340,7 @@ def fit(trainer: Trainer, steps: int, max_minutes: float | None = None, val=None
         if main_rank and trainer.step % cfg.log_every == 0:
             w = time.time() - window_t
             log(
-                f"step {trainer.step}/{steps} loss {window_loss / window_n:.4f} lr {learning_rate(cfg, trainer.step):.4g} "
+                f"step {trainer.step}/{steps} loss {window_loss / window_n:.4f} lr {learning_rate(cfg, trainer.step, trainer.elapsed / 3600):.4g} "
                 f"{window_n * cfg.batch * trainer.world / w:.2f} cubes/s "
                 f"({window_n * cfg.batch * cfg.sample.n_pairs * trainer.world / w:.1f} pairs/s, data {100 * window_data / w:.0f} %, "
                 f"rendering {100 * (render_s - window_render) / w:.0f} %) "
