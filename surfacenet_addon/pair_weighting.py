@@ -1,0 +1,266 @@
+"""Learned view-pair weighting (paper sec. 4.1, eq. 4–5): for each cube, every candidate view
+pair (i, j) gets a score r(θ, d, e_i, e_j) from a small network, a softmax over the cube's
+candidates turns the scores into weights w, and the N_v pairs of highest weight are fused by
+the weighted mean p_x = Σ w p_x^(i,j) / Σ w.
+
+- θ: angle between the rays from the two camera centres to the cube centre (radians);
+  e_i, e_j: the views' patch embeddings (view_embedding.py); d = |e_i − e_j|.
+- r: 100 sigmoid hidden units, one linear output (the paper's); made symmetric in the two
+  views by averaging r(θ, d, e_i, e_j) and r(θ, d, e_j, e_i).
+- Candidates: the pairs the geometric rule (view_pairs.py) would consider at all: both
+  views see at least `min_coverage` of the cube, θ within [min_angle, max_angle]. The
+  learned weights only reorder and weigh them, and each view appears in at most
+  `max_pairs_per_view` of a cube's chosen pairs, as with the geometric rule.
+
+`plan_view_pairs` is what the pipeline calls: it returns pairs (C, N_v, 2) and weights
+(C, N_v) in exactly the format of view_pairs.select_pairs, plus the early rejection's keep
+mask (rejection.py) and counts for the report.
+
+Backend only (torch).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from .rejection import reject_cubes
+from .view_embedding import ViewPairModels, cube_view_embeddings
+from .view_pairs import PairRule
+
+
+@dataclass(frozen=True)
+class PairWeightConfig:
+    dim: int = 128
+    """Embedding dimension."""
+    hidden: int = 100
+    """Sigmoid hidden units."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PairWeightConfig":
+        return cls(**d)
+
+
+class PairWeightNet(nn.Module):
+    """r(θ, d, e_i, e_j) → a scalar score (before the cube's softmax)."""
+
+    def __init__(self, config: PairWeightConfig = PairWeightConfig()):
+        super().__init__()
+        self.config = config
+        self.hidden = nn.Linear(2 + 2 * config.dim, config.hidden)
+        self.out = nn.Linear(config.hidden, 1)
+
+    def forward(self, theta: torch.Tensor, d: torch.Tensor, ei: torch.Tensor, ej: torch.Tensor) -> torch.Tensor:
+        """theta, d: (...,); ei, ej: (..., dim) → (...,), symmetric in (ei, ej)."""
+        D = self.config.dim
+        W = self.hidden.weight  # (H, 2 + 2D)
+        base = theta[..., None] * W[:, 0] + d[..., None] * W[:, 1] + self.hidden.bias
+        a_i, b_i = ei @ W[:, 2 : 2 + D].T, ei @ W[:, 2 + D :].T
+        a_j, b_j = ej @ W[:, 2 : 2 + D].T, ej @ W[:, 2 + D :].T
+        h1 = torch.sigmoid(base + a_i + b_j)
+        h2 = torch.sigmoid(base + a_j + b_i)
+        return (self.out(h1) + self.out(h2))[..., 0] / 2
+
+
+def cube_softmax(scores: torch.Tensor, candidate: torch.Tensor) -> torch.Tensor:
+    """scores, candidate: (C, Q) → (C, Q) softmax over each cube's candidates (0 elsewhere;
+    a cube without candidates gets all zeros)."""
+    s = scores.masked_fill(~candidate, float("-inf"))
+    w = torch.softmax(s, dim=1)
+    return torch.nan_to_num(w, nan=0.0) * candidate
+
+
+def pair_scores(net: PairWeightNet, emb: torch.Tensor, theta: torch.Tensor, d: torch.Tensor,
+                candidate: torch.Tensor, iu: torch.Tensor, ju: torch.Tensor, chunk: int = 65536) -> torch.Tensor:
+    """r for every candidate pair of every cube.
+
+    emb: (C, V, dim); theta, d: (C, Q) per pair q = (iu[q], ju[q]); candidate: (C, Q) bool.
+    Returns (C, Q) scores (−inf where not a candidate)."""
+    C, Q = candidate.shape
+    out = torch.full((C, Q), float("-inf"), device=emb.device)
+    cc, qq = candidate.nonzero(as_tuple=True)
+    with torch.no_grad():
+        for a in range(0, len(cc), chunk):
+            c, q = cc[a : a + chunk], qq[a : a + chunk]
+            out[c, q] = net(theta[c, q], d[c, q], emb[c, iu[q]], emb[c, ju[q]])
+    return out
+
+
+def top_pairs(weights: np.ndarray, candidate: np.ndarray, iu: np.ndarray, ju: np.ndarray, nv: int, V: int,
+              max_pairs_per_view: int):
+    """Greedy choice of up to nv pairs per cube in decreasing weight, each view in at most
+    max_pairs_per_view chosen pairs. weights, candidate: (C, Q) → pairs (C, nv, 2) int16
+    (−1 padding) and their weights (C, nv) float32."""
+    C = weights.shape[0]
+    w = np.where(candidate, weights, -1.0)
+    order = np.argsort(-w, axis=1, kind="stable")
+    pairs = np.full((C, nv, 2), -1, np.int16)
+    out_w = np.zeros((C, nv), np.float32)
+    top = min(order.shape[1], max(4 * nv, nv + 2 * V))
+    for c in range(C):
+        used = np.zeros(V, np.int32)
+        k = 0
+        for q in order[c, :top]:
+            if k == nv or not candidate[c, q]:
+                break
+            i, j = iu[q], ju[q]
+            if used[i] >= max_pairs_per_view or used[j] >= max_pairs_per_view:
+                continue
+            pairs[c, k] = (i, j)
+            out_w[c, k] = weights[c, q]
+            used[i] += 1
+            used[j] += 1
+            k += 1
+    return pairs, out_w
+
+
+@dataclass
+class PairPlan:
+    """View pairs, fusion weights and early rejection for the cubes of a job."""
+
+    pairs: np.ndarray
+    """(C, nv, 2) int16 view indices, best first; −1 padding (view_pairs.select_pairs' format)."""
+    weights: np.ndarray
+    """(C, nv) float32 fusion weight of each slot (0 for padding)."""
+    keep: np.ndarray
+    """(C,) bool: the cube passed early rejection (all True without rejection)."""
+    counts: dict
+    """For the report: cubes_rejected and why, modes, seconds."""
+
+
+def candidate_pairs(coverage: torch.Tensor, angles: torch.Tensor, rule: PairRule):
+    """coverage: (C, V); angles: (C, V, V) degrees → candidate (C, Q) bool, θ (C, Q)
+    radians and the pair index iu, ju (Q,) of the upper triangle."""
+    V = coverage.shape[1]
+    iu, ju = torch.triu_indices(V, V, 1, device=coverage.device)
+    usable = coverage >= rule.min_coverage
+    ang = angles[:, iu, ju]
+    cand = usable[:, iu] & usable[:, ju] & (ang >= rule.min_angle) & (ang <= rule.max_angle)
+    return cand, torch.deg2rad(ang).float(), iu, ju
+
+
+def plan_view_pairs(models: ViewPairModels, views, centers: np.ndarray, edge: float, coverage: np.ndarray,
+                    angles: np.ndarray, nv: int, rule: PairRule = PairRule(), pairs: str = "learned",
+                    fusion: str = "learned", rejection: bool = True, geometric=None) -> PairPlan:
+    """Choose and weigh the view pairs of C cubes, and run early rejection (one chunk of
+    cubes: the (C, V, V) angles are held at once; `plan_job_pairs` chunks a whole job).
+
+    models: loaded view_embedding.load_view_pair_weights(); views: the job's ViewStack;
+    centers: (C, 3) world cube centres; edge: cube edge length (s · voxel size);
+    coverage: (C, V) (view_pairs.view_coverage); angles: (C, V, V) degrees
+    (view_pairs.pair_angles); pairs: "learned" (highest r) or "geometric" (then `geometric`
+    must be the (pairs, weights) of view_pairs.select_pairs for these cubes); fusion:
+    "learned" (softmax weights) or "mean" (weight 1 per chosen pair); rejection: apply the
+    logistic rule.
+    """
+    if pairs not in ("learned", "geometric"):
+        raise ValueError(f"pairs must be learned or geometric, got {pairs!r}")
+    if fusion not in ("learned", "mean"):
+        raise ValueError(f"fusion must be learned or mean, got {fusion!r}")
+    C, V = coverage.shape
+    dev = views.device
+    cov = torch.as_tensor(coverage, device=dev)
+    ang = torch.as_tensor(angles, device=dev)
+    cand, theta, iu, ju = candidate_pairs(cov, ang, rule)
+    usable = cov >= rule.min_coverage
+    emb, _ = cube_view_embeddings(models.embedding, views, torch.as_tensor(centers), edge, usable)
+    d = (emb[:, iu] - emb[:, ju]).norm(dim=-1)  # (C, Q)
+    keep = np.ones(C, bool)
+    counts = {"cubes_rejected": 0, "rejected_dissimilar": 0, "rejected_few_pairs": 0}
+    if rejection:
+        keep, cnt = reject_cubes(models.rejection, d, cand)
+        counts = {k: cnt[k] for k in counts}
+    need_w = pairs == "learned" or fusion == "learned"
+    w = cube_softmax(pair_scores(models.pair_weight, emb, theta, d, cand, iu, ju), cand).cpu().numpy() if need_w else None
+    cand_np = cand.cpu().numpy()
+    if pairs == "learned":
+        p, pw = top_pairs(w, cand_np, iu.cpu().numpy(), ju.cpu().numpy(), nv, V, rule.max_pairs_per_view)
+    else:
+        p = np.asarray(geometric[0]).astype(np.int16)
+        pw = np.zeros(p.shape[:2], np.float32)
+        if w is not None:
+            q = _pair_index(p, V)
+            ok = p[..., 0] >= 0
+            rows = np.broadcast_to(np.arange(C)[:, None], q.shape)
+            pw[ok] = w[rows[ok], q[ok]]
+    if fusion == "mean":
+        pw = (p[..., 0] >= 0).astype(np.float32)
+    counts["candidate_pairs"] = cand_np.sum(1)
+    return PairPlan(p, pw.astype(np.float32), keep, counts)
+
+
+def plan_job_pairs(cameras, views, grid, origins: np.ndarray, s: int, nv: int, geometric, pairs: str = "learned",
+                   fusion: str = "learned", rejection: bool = True, weights_path: str | None = None,
+                   rule: PairRule = PairRule(), log=None, chunk: int = 1024) -> PairPlan:
+    """View pairs, fusion weights and early rejection for all cubes of a job (what the
+    pipeline calls, once the images are loaded).
+
+    cameras: the job's Camera list; views: its ViewStack; grid: volume.VoxelGrid; origins:
+    (C, 3) cube origins (voxel index); geometric: (pairs (C, nv, 2), weights (C, nv)) of the
+    geometric rule for these cubes. pairs / fusion / rejection as in plan_view_pairs.
+    weights_path: e, r and rejection weights (None: the shipped file). When the shipped
+    file is absent, the geometric rule, the plain mean and no rejection are used (with a
+    log line); a named file that does not load raises WeightsError.
+    Returns a PairPlan; counts hold pairs, fusion, rejection, cubes_rejected,
+    rejected_dissimilar, rejected_few_pairs, candidate_pairs_median, seconds.
+    """
+    from .view_embedding import default_view_pair_weights, load_view_pair_weights
+    from .view_pairs import cube_test_points, pair_angles, view_coverage
+
+    log = log or (lambda m: None)
+    t0 = time.perf_counter()
+    C = len(origins)
+    geo_pairs, geo_w = np.asarray(geometric[0]), np.asarray(geometric[1], np.float32)
+    wanted = {"pairs": pairs, "fusion": fusion, "rejection": bool(rejection)}
+    if pairs == "geometric" and fusion == "mean" and not rejection:
+        return PairPlan(geo_pairs, geo_w, np.ones(C, bool), {**wanted, "cubes_rejected": 0, "seconds": 0.0})
+    if weights_path is None and default_view_pair_weights() is None:
+        log("no view-pair weights shipped: geometric pairs, plain mean, no early rejection")
+        return PairPlan(geo_pairs, geo_w, np.ones(C, bool),
+                        {"pairs": "geometric", "fusion": "mean", "rejection": False, "cubes_rejected": 0, "seconds": 0.0})
+    models = load_view_pair_weights(weights_path, device=views.device)
+    K = np.stack([c.K for c in cameras])
+    R = np.stack([c.R for c in cameras])
+    t = np.stack([c.t for c in cameras])
+    sizes = np.array([[c.width, c.height] for c in cameras], float)
+    cam_centers = np.stack([c.center for c in cameras])
+    out_p = np.full((C, nv, 2), -1, np.int16)
+    out_w = np.zeros((C, nv), np.float32)
+    keep = np.ones(C, bool)
+    n_cand = np.zeros(C, np.int64)
+    counts = {"cubes_rejected": 0, "rejected_dissimilar": 0, "rejected_few_pairs": 0}
+    edge = s * grid.voxel_size
+    for a in range(0, C, chunk):
+        sl = slice(a, min(a + chunk, C))
+        pts = cube_test_points(origins[sl], grid.origin, grid.voxel_size, s)
+        cov = view_coverage(pts, K, R, t, sizes)
+        ang = pair_angles(pts[:, -1], cam_centers)
+        plan = plan_view_pairs(models, views, pts[:, -1], edge, cov, ang, nv, rule, pairs, fusion, rejection,
+                               (geo_pairs[sl], geo_w[sl]))
+        out_p[sl], out_w[sl], keep[sl] = plan.pairs, plan.weights, plan.keep
+        n_cand[sl] = plan.counts["candidate_pairs"]
+        for k in counts:
+            counts[k] += plan.counts[k]
+    counts = {
+        **wanted, **counts,
+        "rejection_n_min": int(models.rejection.n_min),
+        "candidate_pairs_median": float(np.median(n_cand)) if C else 0.0,
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+    log(f"view pairs: {pairs}, fusion {fusion}; early rejection "
+        + (f"skipped {counts['cubes_rejected']} of {C} cubes" if rejection else "off"))
+    return PairPlan(out_p, out_w, keep, counts)
+
+
+def _pair_index(p: np.ndarray, V: int) -> np.ndarray:
+    """(…, 2) view pairs (i ≠ j, any order) → (…,) index into torch.triu_indices(V, V, 1)."""
+    i = np.minimum(p[..., 0], p[..., 1]).astype(np.int64)
+    j = np.maximum(p[..., 0], p[..., 1]).astype(np.int64)
+    q = i * V - i * (i + 1) // 2 + (j - i - 1)
+    return np.where(p[..., 0] >= 0, q, 0)

@@ -1,0 +1,124 @@
+"""Early rejection of empty cubes (paper sec. 5): before any colored voxel cube is built, a
+logistic regression on the embedding distance d of each candidate view pair says whether the
+two views see similar patches at the cube's centre, p = σ(a·d + b); a cube is skipped when
+fewer than N_min of its candidate pairs have p ≥ 0.5.
+
+A surface point seen by both views looks alike in both (small d); in front of or behind the
+surface the two views see different places (parallax), or one view is occluded, and d is
+large. The model is fitted with a heavy weight on the positive class (see
+`fit_logistic`), so that the p = 0.5 boundary lies far into the negatives' side: rejection is
+meant to be conservative, keeping every cube that holds surface and skipping most of the
+empty ones.
+
+numpy and torch tensors both accepted; the model is two numbers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass
+class RejectionModel:
+    """p(similar | d) = σ(coef · d + bias), and the cube rule on top."""
+
+    coef: float
+    """Slope on d (negative: far embeddings are dissimilar)."""
+    bias: float
+    """Intercept."""
+    n_min: int = 1
+    """A cube needs at least this many candidate pairs with p ≥ 0.5."""
+    pos_weight: float = 0.5
+    """Weight of the similar class when the model was fitted (recorded, not used)."""
+
+    def probability(self, d):
+        """d: array or tensor of distances → p(similar), same shape and type."""
+        if isinstance(d, torch.Tensor):
+            return torch.sigmoid(self.coef * d + self.bias)
+        return 1.0 / (1.0 + np.exp(-(self.coef * np.asarray(d, dtype=np.float64) + self.bias)))
+
+    @property
+    def d_max(self) -> float:
+        """The distance at which p = 0.5 (pairs closer than this count as similar)."""
+        return -self.bias / self.coef if self.coef != 0 else float("inf")
+
+    def to_dict(self) -> dict:
+        return {"coef": float(self.coef), "bias": float(self.bias), "n_min": int(self.n_min), "pos_weight": float(self.pos_weight)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RejectionModel":
+        return cls(float(d["coef"]), float(d["bias"]), int(d.get("n_min", 1)), float(d.get("pos_weight", 0.5)))
+
+
+def similar_pairs(model: RejectionModel, d: torch.Tensor, candidate: torch.Tensor) -> torch.Tensor:
+    """d: (C, Q) pair distances; candidate: (C, Q) bool → (C, Q) bool p ≥ 0.5 and candidate."""
+    return candidate & (model.probability(d) >= 0.5)
+
+
+def reject_cubes(model: RejectionModel, d: torch.Tensor, candidate: torch.Tensor, n_min: int | None = None):
+    """The cube rule.
+
+    d: (C, Q) distance of each candidate pair (any value where candidate is False);
+    candidate: (C, Q) bool; n_min: None for the model's.
+    Returns keep (C,) bool numpy and counts {"cubes_rejected", "rejected_dissimilar" (enough
+    candidate pairs, too few similar), "rejected_few_pairs" (fewer than n_min candidate pairs
+    at all), "similar_pairs_median" (over kept cubes)}.
+    """
+    n_min = model.n_min if n_min is None else int(n_min)
+    sim = similar_pairs(model, d, candidate).sum(1)
+    n_cand = candidate.sum(1)
+    keep = sim >= n_min
+    few = (~keep) & (n_cand < n_min)
+    counts = {
+        "cubes_rejected": int((~keep).sum()),
+        "rejected_dissimilar": int(((~keep) & ~few).sum()),
+        "rejected_few_pairs": int(few.sum()),
+        "similar_pairs_median": float(sim[keep].float().median()) if bool(keep.any()) else 0.0,
+    }
+    return keep.cpu().numpy(), counts
+
+
+def fit_logistic(d: np.ndarray, y: np.ndarray, pos_weight: float = 0.5, l2: float = 1e-4, iters: int = 50) -> tuple[float, float]:
+    """Weighted logistic regression of y (1 = similar) on d by Newton's method.
+
+    d, y: (N,); pos_weight: total weight of the positives (the negatives get 1 − pos_weight),
+    so 0.5 balances the classes and more moves the p = 0.5 boundary to larger d.
+    Returns (coef, bias)."""
+    d = np.asarray(d, np.float64)
+    y = np.asarray(y, np.float64)
+    npos, nneg = max(y.sum(), 1.0), max((1 - y).sum(), 1.0)
+    w = np.where(y > 0, pos_weight / npos, (1 - pos_weight) / nneg)
+    X = np.stack([d, np.ones_like(d)], 1)
+    beta = np.array([-1.0, 1.0])
+    for _ in range(iters):
+        p = 1 / (1 + np.exp(-(X @ beta)))
+        g = X.T @ (w * (p - y)) + l2 * np.array([beta[0], 0.0])
+        H = (X * (w * p * (1 - p))[:, None]).T @ X + l2 * np.diag([1.0, 0.0]) + 1e-12 * np.eye(2)
+        step = np.linalg.solve(H, g)
+        beta = beta - step
+        if np.abs(step).max() < 1e-10:
+            break
+    return float(beta[0]), float(beta[1])
+
+
+def surface_voxels_per_cube(origins: np.ndarray, origin: np.ndarray, voxel_size: float, s: int, m: int,
+                            points: np.ndarray, grid_shape: np.ndarray) -> np.ndarray:
+    """For evaluation: how many distinct ground-truth surface voxels (voxels holding a
+    reference point) lie in each cube's core. origins: (C, 3) cube origins (voxel index,
+    volume.tile_cubes' layout: cores of s − 2m voxels tile the grid); points: (N, 3) world
+    reference points → (C,) int64."""
+    core = s - 2 * m
+    idx = np.floor((np.asarray(points) - origin) / voxel_size + 0.5).astype(np.int64)
+    idx = idx[np.all((idx >= 0) & (idx < np.asarray(grid_shape)), axis=1)]
+    idx = np.unique(idx, axis=0)
+    pos = idx // core
+    cube_pos = (np.asarray(origins, np.int64) + m) // core
+    lookup = {tuple(p): i for i, p in enumerate(cube_pos.tolist())}
+    out = np.zeros(len(origins), np.int64)
+    for p in map(tuple, pos.tolist()):
+        i = lookup.get(p)
+        if i is not None:
+            out[i] += 1
+    return out

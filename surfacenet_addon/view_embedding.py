@@ -1,0 +1,316 @@
+"""The triplet embedding e(·) of paper sec. 4.1: a 64×64 patch around the projection of a
+cube's centre in one view → a 128-D, L2-normalised vector; the distance d of two views'
+embeddings says whether the two views see the same thing at the cube's centre.
+
+Patch: a square centred on the projected cube centre whose side is the projected length of
+the cube's edge (s · voxel · f / depth, times `PatchConfig.scale`), resampled to 64×64. On
+DTU (s = 32, 0.4 mm voxels) that square is about 64 pixels, the paper's fixed patch; making
+it relative keeps its meaning at any image resolution and voxel size. Large squares sample
+an image pyramid (2× box filtered levels), so they do not alias. Each patch is normalised
+(mean colour of its in-image pixels subtracted, divided by its contrast, at least
+`min_contrast`), carries a fourth channel that is 1 inside the image and 0 outside, and
+pixels outside the image are 0.
+
+Weights (e, r and the logistic rejection model in one file, `weights/view_pairs.pt`):
+`torch.save` of a plain dict {"format": "surfacenet-view-pairs", "version": 1, "embedding":
+{"config", "state_dict"}, "pair_weight": {"config", "state_dict"}, "rejection": {...},
+"meta": {...}}, fp16 tensors, read with `torch.load(weights_only=True)`; every failure is a
+WeightsError with a readable message.
+
+Backend only (torch).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .errors import WeightsError
+
+FORMAT = "surfacenet-view-pairs"
+VERSION = 1
+SHIPPED_VIEW_PAIRS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights", "view_pairs.pt")
+
+
+@dataclass(frozen=True)
+class PatchConfig:
+    """How a patch is cut around a cube centre's projection."""
+
+    size: int = 64
+    """Patch side in samples (the paper's 64)."""
+    scale: float = 1.0
+    """Patch side as a multiple of the projected cube edge."""
+    min_contrast: float = 0.05
+    """Floor of the contrast a patch is divided by (colour units 0..1), so that the noise of
+    a uniform patch is not blown up."""
+
+
+@dataclass(frozen=True)
+class EmbeddingConfig:
+    """Shape of the embedding network."""
+
+    channels: tuple = (16, 32, 48, 64)
+    """Channels of the four stride-2 convolutions (64 → 32 → 16 → 8 → 4)."""
+    dim: int = 128
+    """Embedding dimension."""
+    patch: PatchConfig = PatchConfig()
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["channels"] = list(self.channels)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EmbeddingConfig":
+        d = dict(d)
+        patch = PatchConfig(**d.pop("patch", {}))
+        return cls(channels=tuple(d.pop("channels", cls.channels)), patch=patch, **d)
+
+
+class ViewEmbedding(nn.Module):
+    """e(·): (N, 4, 64, 64) normalised patches (RGB + in-image mask) → (N, dim) unit vectors.
+
+    Four 3×3 stride-2 convolutions (the first 5×5) with BatchNorm and ReLU, then a linear
+    layer over the 4×4 map (not a global pool: where things are in the patch is the point)."""
+
+    def __init__(self, config: EmbeddingConfig = EmbeddingConfig()):
+        super().__init__()
+        self.config = config
+        layers, c_in = [], 4
+        for i, c in enumerate(config.channels):
+            k = 5 if i == 0 else 3
+            layers += [nn.Conv2d(c_in, c, k, 2, k // 2, bias=False), nn.BatchNorm2d(c), nn.ReLU(inplace=True)]
+            c_in = c
+        self.features = nn.Sequential(*layers)
+        side = config.patch.size // 2 ** len(config.channels)
+        self.head = nn.Linear(c_in * side * side, config.dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.normalize(self.head(self.features(x).flatten(1)), dim=1)
+
+
+# ---------------------------------------------------------------------------------------------
+# Patches
+
+
+class PatchSampler:
+    """Cuts normalised patches out of a ViewStack (colored_voxel_cube.ViewStack), with an
+    image pyramid per view built on first use."""
+
+    def __init__(self, views, config: PatchConfig = PatchConfig(), max_levels: int = 6):
+        self.views = views
+        self.config = config
+        self.max_levels = max_levels
+        self._pyramids: dict[int, list[torch.Tensor]] = {}
+
+    def _level(self, v: int, level: int) -> torch.Tensor:
+        pyr = self._pyramids.setdefault(v, [self.views.images[v]])
+        while len(pyr) <= level:
+            prev = pyr[-1]
+            if min(prev.shape[-2:]) < 8:
+                break
+            pyr.append(F.avg_pool2d(prev, 2, ceil_mode=True))
+        return pyr[min(level, len(pyr) - 1)]
+
+    def project(self, centers: torch.Tensor, view: torch.Tensor):
+        """centers: (N, 3) world points; view: (N,) long → uv (N, 2) pixels, depth (N,),
+        focal (N,) (fx of each view)."""
+        vs = self.views
+        dev = vs.device
+        c = centers.to(dev, torch.float64)
+        view = torch.as_tensor(view, device=dev, dtype=torch.long)
+        x = torch.einsum("nij,nj->ni", vs.R[view], c) + vs.t[view]
+        z = x[:, 2]
+        uvw = torch.einsum("nij,nj->ni", vs.K[view], x)
+        uv = uvw[:, :2] / z.clamp_min(1e-12)[:, None]
+        return uv, z, vs.K[view, 0, 0]
+
+    def patches(self, centers: torch.Tensor, view: torch.Tensor, edge: torch.Tensor | float,
+                shift: torch.Tensor | None = None, angle: torch.Tensor | None = None,
+                scale: torch.Tensor | None = None, augment=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Patches of N (point, view) samples.
+
+        centers: (N, 3) world points (cube centres); view: (N,) long; edge: (N,) or scalar
+        world length of the cube's edge (s · voxel). Training only: shift (N, 2) offset of the
+        patch centre in patch sides, angle (N,) rotation (radians), scale (N,) factor on the
+        side, augment(raw (N, 3, P, P)) → raw, applied before normalisation.
+        Returns x (N, 4, P, P) float32 and in_front (N,) bool (the point is in front of the
+        camera and projects inside the image).
+        """
+        cfg = self.config
+        P = cfg.size
+        dev = self.views.device
+        N = len(view)
+        view = torch.as_tensor(view, dtype=torch.long)
+        uv, z, f = self.project(centers, view)
+        edge = torch.as_tensor(edge, dtype=torch.float64, device=dev).expand(N)
+        side = (edge * f / z.clamp_min(1e-9) * cfg.scale).float()
+        if scale is not None:
+            side = side * scale.to(dev)
+        uv = uv.float()
+        if shift is not None:
+            uv = uv + shift.to(dev).float() * side[:, None]
+        sizes = self.views.sizes.to(dev)[view.to(dev)].float()  # (N, 2) W, H
+        in_front = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= sizes[:, 0]) & (uv[:, 1] >= 0) & (uv[:, 1] <= sizes[:, 1])
+        lin = (torch.arange(P, device=dev, dtype=torch.float32) + 0.5) / P - 0.5  # (P,) in (-1/2, 1/2)
+        gy, gx = torch.meshgrid(lin, lin, indexing="ij")
+        offs = torch.stack([gx, gy], -1).view(1, P * P, 2)
+        if angle is not None:
+            a = angle.to(dev).float()
+            cos, sin = torch.cos(a), torch.sin(a)
+            rot = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)  # (N, 2, 2)
+            offs = torch.einsum("nij,npj->npi", rot, offs.expand(N, -1, -1))
+        pix = uv[:, None, :] + offs * side[:, None, None]  # (N, P·P, 2)
+        inside = (pix[..., 0] >= 0) & (pix[..., 0] <= sizes[:, None, 0]) & (pix[..., 1] >= 0) & (pix[..., 1] <= sizes[:, None, 1])
+        inside &= (z > 0)[:, None]
+        raw = torch.zeros(N, 3, P * P, device=dev)
+        spacing = side / P  # image pixels per patch sample
+        level = torch.floor(torch.log2(spacing.clamp_min(1.0))).long().clamp(0, self.max_levels - 1)
+        keys = view.to(dev) * self.max_levels + level
+        for key in torch.unique(keys).tolist():
+            rows = (keys == key).nonzero().squeeze(1)
+            v, lv = divmod(int(key), self.max_levels)
+            img = self._level(v, lv)
+            W, H = float(sizes[rows[0], 0]), float(sizes[rows[0], 1])
+            # grid_sample (align_corners=False) maps ±1 to the outer edges of the image, which
+            # is the [0, W] × [0, H] convention at every pyramid level.
+            g = pix[rows] * torch.tensor([2 / W, 2 / H], device=dev) - 1
+            g = torch.where(inside[rows, :, None], g, torch.zeros((), device=dev))
+            col = F.grid_sample(img, g.view(1, 1, -1, 2), mode="bilinear", padding_mode="border", align_corners=False)
+            raw[rows] = col.view(3, len(rows), P * P).permute(1, 0, 2)
+        raw = raw.view(N, 3, P, P)
+        mask = inside.view(N, 1, P, P).float()
+        if augment is not None:
+            raw = augment(raw)
+        return normalise_patches(raw, mask, cfg.min_contrast), in_front
+
+
+def normalise_patches(raw: torch.Tensor, mask: torch.Tensor, min_contrast: float) -> torch.Tensor:
+    """raw: (N, 3, P, P) colours, mask: (N, 1, P, P) in-image → (N, 4, P, P): colours minus
+    their in-image mean, divided by max(contrast, min_contrast), 0 outside; then the mask."""
+    cnt = mask.sum((1, 2, 3), keepdim=True).clamp_min(1)
+    mean = (raw * mask).sum((2, 3), keepdim=True) / cnt
+    x = (raw - mean) * mask
+    std = torch.sqrt((x**2).sum((1, 2, 3), keepdim=True) / (3 * cnt))
+    x = x / std.clamp_min(min_contrast)
+    return torch.cat([x, mask], 1)
+
+
+@torch.no_grad()
+def embed(net: ViewEmbedding, x: torch.Tensor, batch: int = 1024) -> torch.Tensor:
+    """x: (N, 4, P, P) patches → (N, dim) embeddings, in batches (eval mode)."""
+    was = net.training
+    net.eval()
+    out = [net(x[a : a + batch]) for a in range(0, len(x), batch)]
+    net.train(was)
+    return torch.cat(out) if out else torch.zeros(0, net.config.dim, device=x.device)
+
+
+def cube_view_embeddings(net: ViewEmbedding, views, centers: torch.Tensor, edge: float, usable: torch.Tensor,
+                         chunk: int = 4096):
+    """Embeddings of every usable (cube, view).
+
+    centers: (C, 3) world cube centres; edge: cube edge length (s · voxel); usable: (C, V)
+    bool. Returns emb (C, V, dim) float32 (0 where not usable) and in_front (C, V) bool.
+    """
+    sampler = PatchSampler(views, net.config.patch)
+    C, V = usable.shape
+    dev = views.device
+    emb = torch.zeros(C, V, net.config.dim, device=dev)
+    front = torch.zeros(C, V, dtype=torch.bool, device=dev)
+    cc, vv = usable.nonzero(as_tuple=True)
+    centers = torch.as_tensor(centers, dtype=torch.float64, device=dev)
+    for a in range(0, len(cc), chunk):
+        c, v = cc[a : a + chunk].to(dev), vv[a : a + chunk].to(dev)
+        x, ok = sampler.patches(centers[c], v, edge)
+        emb[c, v] = embed(net, x)
+        front[c, v] = ok
+    return emb, front
+
+
+# ---------------------------------------------------------------------------------------------
+# Weights
+
+
+@dataclass
+class ViewPairModels:
+    """The three learned parts of view selection, as loaded from one weights file."""
+
+    embedding: ViewEmbedding
+    """e(·)."""
+    pair_weight: object
+    """r(θ, d, e_i, e_j) (pair_weighting.PairWeightNet)."""
+    rejection: object
+    """The logistic model on d (rejection.RejectionModel)."""
+    meta: dict
+    """What the training recorded (data, figures)."""
+
+    def to(self, device) -> "ViewPairModels":
+        self.embedding.to(device)
+        self.pair_weight.to(device)
+        return self
+
+
+def _state(module: nn.Module, half: bool) -> dict:
+    return {k: (v.half() if half and v.is_floating_point() else v).detach().cpu().clone() for k, v in module.state_dict().items()}
+
+
+def save_view_pair_weights(path: str, models: ViewPairModels, half: bool = True) -> None:
+    """Write e, r and the logistic model to one file (atomic: temp file + rename)."""
+    blob = {
+        "format": FORMAT,
+        "version": VERSION,
+        "embedding": {"config": models.embedding.config.to_dict(), "state_dict": _state(models.embedding, half)},
+        "pair_weight": {"config": models.pair_weight.config.to_dict(), "state_dict": _state(models.pair_weight, half)},
+        "rejection": models.rejection.to_dict(),
+        "meta": dict(models.meta),
+    }
+    tmp = path + ".tmp"
+    torch.save(blob, tmp)
+    os.replace(tmp, path)
+
+
+def default_view_pair_weights() -> str | None:
+    return SHIPPED_VIEW_PAIRS if os.path.exists(SHIPPED_VIEW_PAIRS) else None
+
+
+def load_view_pair_weights(path: str | None = None, device="cpu") -> ViewPairModels:
+    """Load e, r and the logistic model (eval mode). path None: the shipped file.
+
+    Raises WeightsError for a missing, corrupt or mismatched file, never falls back to
+    random weights (the caller decides whether to fall back to the geometric rule)."""
+    from .pair_weighting import PairWeightConfig, PairWeightNet
+    from .rejection import RejectionModel
+
+    if path is None:
+        path = default_view_pair_weights()
+        if path is None:
+            raise WeightsError("no view-pair weights are shipped with this build (weights/view_pairs.pt)")
+    if not os.path.exists(path):
+        raise WeightsError(f"view-pair weights file not found: {path}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a damaged file
+        raise WeightsError(f"view-pair weights file {path} is corrupt or not a weights file ({type(e).__name__}: {e})") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise WeightsError(f"{path} is not a view-pair weights file (e, r and rejection model)")
+    if blob.get("version") != VERSION:
+        raise WeightsError(f"{path} has view-pair weights format version {blob.get('version')}, this build reads {VERSION}")
+    try:
+        emb = ViewEmbedding(EmbeddingConfig.from_dict(blob["embedding"]["config"]))
+        emb.load_state_dict(_float(blob["embedding"]["state_dict"]), strict=True)
+        pw = PairWeightNet(PairWeightConfig.from_dict(blob["pair_weight"]["config"]))
+        pw.load_state_dict(_float(blob["pair_weight"]["state_dict"]), strict=True)
+        rej = RejectionModel.from_dict(blob["rejection"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise WeightsError(f"view-pair weights in {path} do not fit this build: {first}") from None
+    models = ViewPairModels(emb.eval(), pw.eval(), rej, dict(blob.get("meta", {})))
+    return models.to(device)
+
+
+def _float(state: dict) -> dict:
+    return {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
