@@ -1,0 +1,200 @@
+"""SurfaceNet for inference: the same function as a trained `SurfaceNet` in eval mode, faster.
+
+`optimise(model, runtime)` returns a module with the same `forward(x, logits=False)`. What it
+changes, and why each change is exact:
+
+- **BatchNorm folded into the convolution after it.** Eval-mode BN is per-channel affine,
+  BN(h) = a·h + b, and sits *before* each conv, whose zero padding applies to BN's output.
+  So conv_W(pad0(a·h + b)) = conv_{W·a}(pad0(h)) + C, where C = conv_W(pad0(b)) + bias
+  does not depend on the input: it equals conv bias + Σ W·b in the interior and differs
+  only where taps fall into the padding. C is computed once per spatial size (exactly, in
+  float64, on a (2d+1)³ grid: each axis has only three cases: low border, interior, high
+  border) and added inside the convolution. Folding with the interior constant alone
+  would be wrong near the border, and the error grows inward by a voxel per layer: it
+  reaches the cube core that the pipeline keeps.
+- **Add and ReLU fused into the convolution** (oneDNN post-ops,
+  `torch.ops.mkldnn._convolution_pointwise.binary`): one pass over each activation instead
+  of three (BN, conv, ReLU). Side outputs and y are 1×1×1 convs: BN folds into them exactly
+  (no padding); y's sigmoid is fused too.
+- **Weights stored in the compute dtype** (bf16 on CPUs with AMX) and activations kept
+  channels_last_3d: no fp32 ↔ bf16 casts per call as under autocast.
+
+The result matches the plain model to bf16 rounding (tests/backend/test_inference.py).
+On CUDA (and where oneDNN is missing) the same folded network runs with plain ops
+(conv3d + add + relu), cuDNN picks its kernels.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .surfacenet import SurfaceNet
+
+__all__ = ["FusedSurfaceNet", "optimise", "mkldnn_fusion_available"]
+
+
+def mkldnn_fusion_available() -> bool:
+    """True when this torch build has oneDNN convolutions with fused post-ops."""
+    return torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_convolution_pointwise")
+
+
+def _bn_affine(bn: nn.BatchNorm3d):
+    """Eval-mode BN as (a, b), float64: BN(h) = a·h + b per channel."""
+    var = bn.running_var.double()
+    a = bn.weight.double() / torch.sqrt(var + bn.eps)
+    b = bn.bias.double() - bn.running_mean.double() * a
+    return a, b
+
+
+def _axis_index(S: int, m: int, d: int) -> torch.Tensor:
+    """Map each of S positions along an axis to its class position in a grid of m = 2d + 1:
+    x < d → x (taps at −d fall out), x ≥ S − d → x − (S − m) (taps at +d fall out), else d."""
+    x = torch.arange(S)
+    return torch.where(x < d, x, torch.where(x >= S - d, x - (S - m), torch.full_like(x, d)))
+
+
+class _FoldedConv(nn.Module):
+    """BN → conv (k³, padding = dilation·(k//2)) folded into one conv + constant map C.
+
+    Holds float64 masters (weight W·a, the original W and b for C) and casts on demand."""
+
+    def __init__(self, seq: nn.Sequential):
+        super().__init__()
+        bn, conv = seq[0], seq[1]
+        a, b = _bn_affine(bn)
+        w = conv.weight.detach().double()
+        bias = conv.bias.detach().double() if conv.bias is not None else torch.zeros(w.shape[0], dtype=torch.float64)
+        self.k = conv.kernel_size[0]
+        self.dilation = conv.dilation[0]
+        self.padding = conv.padding[0]
+        self.register_buffer("w64", w * a.view(1, -1, 1, 1, 1), persistent=False)
+        if self.padding == 0:
+            # 1×1×1: no padding, so the shift folds into the bias exactly.
+            self.register_buffer("b64", bias + (w.sum((2, 3, 4)) * b).sum(1), persistent=False)
+            self._w_orig = self._b_shift = None
+        else:
+            self.register_buffer("b64", bias, persistent=False)
+            self._w_orig, self._b_shift = w, b
+        self._bias_orig = bias  # float64 on the CPU, like _w_orig and _b_shift: C is built there
+        self._cache = {}
+
+    def constant_map(self, S: int, dtype, device, batch: int = 1) -> torch.Tensor:
+        """C (batch, Cout, S, S, S): what the folded conv must add at each position (exact).
+
+        oneDNN's fused add only runs fast when C has the output's full shape (a batch
+        broadcast falls back to a reference kernel, ~1000x slower), so C is stored repeated
+        for the largest batch seen and sliced for smaller ones."""
+        key = (S, dtype, str(device))
+        have = self._cache.get(key)
+        if have is None or have.shape[0] < batch:
+            d = self.dilation
+            m = 2 * d + 1
+            n = min(S, m)
+            cin = self._w_orig.shape[1]
+            src = self._b_shift.view(1, cin, 1, 1, 1).expand(1, cin, n, n, n)
+            small = F.conv3d(src, self._w_orig, self._bias_orig, padding=self.padding, dilation=d)  # (1, Cout, n, n, n)
+            if n < S:
+                i = _axis_index(S, m, d)
+                small = small[:, :, i][:, :, :, i][:, :, :, :, i]
+            one = small.to(device=device, dtype=dtype)
+            have = one.expand(batch, -1, -1, -1, -1).contiguous(memory_format=torch.channels_last_3d)
+            self._cache[key] = have
+        return have[:batch]
+
+    def params(self, dtype, device):
+        key = ("p", dtype, str(device))
+        if key not in self._cache:
+            w = self.w64.to(device=device, dtype=dtype).contiguous(memory_format=torch.channels_last_3d)
+            b = self.b64.to(device=device, dtype=dtype)
+            self._cache[key] = (w, b)
+        return self._cache[key]
+
+    def forward(self, h: torch.Tensor, post: str = "relu", fused: bool = True) -> torch.Tensor:
+        """post: relu | sigmoid | none (applied after the add)."""
+        w, bias = self.params(h.dtype, h.device)
+        p, d = [self.padding] * 3, [self.dilation] * 3
+        if self.padding == 0:
+            if fused:
+                return torch.ops.mkldnn._convolution_pointwise(h, w, bias, p, [1] * 3, d, 1, post, [], "")
+            out = F.conv3d(h, w, bias)
+        else:
+            if fused:
+                C = self.constant_map(h.shape[-1], h.dtype, h.device, h.shape[0])
+                if post == "none":
+                    return torch.ops.mkldnn._convolution_pointwise.binary(
+                        h, C, w, None, p, [1] * 3, d, 1, "add", None, None, [], None)
+                return torch.ops.mkldnn._convolution_pointwise.binary(
+                    h, C, w, None, p, [1] * 3, d, 1, "add", None, post, [], "")
+            out = F.conv3d(h, w, None, padding=p, dilation=d).add_(self.constant_map(h.shape[-1], h.dtype, h.device))
+        if post == "relu":
+            return out.relu_()
+        if post == "sigmoid":
+            return out.sigmoid_()
+        return out
+
+
+class FusedSurfaceNet(nn.Module):
+    """A trained SurfaceNet with BN folded, post-ops fused and weights in `dtype`.
+
+    model: the SurfaceNet (its eval-mode statistics are used; it is not modified).
+    dtype: compute dtype (torch.bfloat16 or torch.float32; float16 on CUDA).
+    fused: use oneDNN fused convolutions (CPU only); False runs plain conv + add + relu.
+    """
+
+    def __init__(self, model: SurfaceNet, dtype: torch.dtype = torch.bfloat16, fused: bool | None = None,
+                 device: torch.device | str = "cpu"):
+        super().__init__()
+        self.config = model.config
+        self.dtype = dtype
+        self.device = torch.device(device)
+        if fused is None:
+            fused = self.device.type == "cpu" and mkldnn_fusion_available()
+        self.fused = fused
+        with torch.no_grad():
+            for g in ("l1", "l2", "l3", "l4", "l5"):
+                group = getattr(model, g)
+                setattr(self, g, nn.ModuleList(_FoldedConv(m) for m in group if isinstance(m, nn.Sequential)))
+            for name in ("s1", "s2", "s3", "s4", "y"):
+                setattr(self, name, _FoldedConv(getattr(model, name)))
+        self.to(self.device)
+        self.eval()
+
+    def _group(self, layers, h):
+        for layer in layers:
+            h = layer(h, "relu", self.fused)
+        return h
+
+    def forward(self, x: torch.Tensor, logits: bool = False) -> torch.Tensor:
+        """x: (B, 6, s, s, s) any float dtype/layout → (B, 1, s, s, s) in self.dtype."""
+        with torch.autocast(x.device.type, enabled=False):
+            x = x.to(device=self.device, dtype=self.dtype, memory_format=torch.channels_last_3d)
+            size = x.shape[-3:]
+            f1 = self._group(self.l1, x)
+            f2 = self._group(self.l2, F.max_pool3d(f1, 2))
+            f3 = self._group(self.l3, F.max_pool3d(f2, 2))
+            f4 = self._group(self.l4, f3)
+            sides = [self.s1(f1, "sigmoid", self.fused)]
+            for layer, f in ((self.s2, f2), (self.s3, f3), (self.s4, f4)):
+                out = layer(f, "none", self.fused)
+                out = F.interpolate(out, size=size, mode="trilinear", align_corners=False)
+                sides.append(out.sigmoid_())
+            h = self._group(self.l5, torch.cat(sides, 1))
+            return self.y(h, "none" if logits else "sigmoid", self.fused)
+
+
+def optimise(model: SurfaceNet, runtime) -> nn.Module:
+    """The fastest exact inference form of `model` for a `runtime.Runtime`.
+
+    CPU with bf16 or fp32: FusedSurfaceNet (oneDNN fused convolutions, channels_last_3d).
+    CUDA: FusedSurfaceNet with plain ops in the runtime's dtype, and cuDNN autotuning on.
+    The returned module ignores autocast (it already runs in its dtype); its output is in
+    that dtype, so call `.float()` on it as on an autocast output.
+    """
+    model = model.eval()
+    dev = torch.device(runtime.device)
+    if dev.type == "cuda":
+        torch.backends.cudnn.benchmark = True
+        return FusedSurfaceNet(model, runtime.dtype, fused=False, device=dev)
+    dtype = runtime.dtype if runtime.dtype in (torch.float32, torch.bfloat16) else torch.float32
+    return FusedSurfaceNet(model, dtype, device=dev)
