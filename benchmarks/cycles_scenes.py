@@ -615,6 +615,9 @@ def build_scene(out_dir: str, seed: int = 0, index: int = 0, n_cameras: int = 40
         scene.surfacenet.voxel_size = voxel
     bpy.data.use_autopack = False
     blend = os.path.join(out_dir, "scene.blend")
+    for old in (blend, blend + "1"):  # no scene.blend1 backup of an earlier build
+        if os.path.exists(old):
+            os.remove(old)
     with _quiet(not verbose):
         bpy.ops.wm.save_as_mainfile(filepath=blend, relative_remap=True, compress=True)
 
