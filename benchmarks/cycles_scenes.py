@@ -466,6 +466,7 @@ def _lights(scene, rng) -> dict:
 
 
 def scene_rng(seed: int, index: int) -> np.random.Generator:
+    """The one random stream scene `index` of `seed` draws everything from, in build order."""
     return np.random.default_rng([int(seed), int(index)])
 
 
@@ -535,7 +536,7 @@ def build_scene(out_dir: str, seed: int = 0, index: int = 0, n_cameras: int = 40
     voxel = float(f"{float((hi - lo).max()) / grid * 1.0005:.4g}")  # ≤ grid voxels after rounding
     bbox = np.concatenate([lo, hi])
 
-    # cameras: a rig around the volume's centre, one lens per scene that frames the volume
+    # cameras: a rig around the volume's centre, one lens per scene that frames the objects
     _render_settings(scene, width, height, samples, threads)
     centre = (lo + hi) / 2
     centre[2] = 0.4 * (hi[2] - lo[2]) + lo[2]
