@@ -265,8 +265,16 @@ def main(argv=None) -> int:
     if bad:
         print(f"error: unknown variant or precision: {', '.join(bad)}", file=sys.stderr)
         return 2
+    threads_before = torch.get_num_threads()
     if args.threads:
         torch.set_num_threads(args.threads)
+    try:
+        return _run(args)
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def _run(args) -> int:
     out = sys.stdout
     out.write(f"torch {torch.__version__}, {os.cpu_count()} CPUs, AMX/AVX512-BF16: {cpu_has_fast_bf16()}, "
               f"oneDNN: {torch.backends.mkldnn.is_available()}\n")
