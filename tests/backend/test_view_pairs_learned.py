@@ -1,0 +1,239 @@
+"""Learned view selection (paper sec. 4.1 and 5): the triplet embedding, the pair weights'
+softmax, early rejection on a small generated scene, and the weights file."""
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from surfacenet_addon.colored_voxel_cube import ViewStack
+from surfacenet_addon.errors import WeightsError
+from surfacenet_addon.images import load_image
+from surfacenet_addon.job import load_job
+from surfacenet_addon.pair_weighting import (
+    PairWeightNet, _pair_index, cube_softmax, plan_job_pairs, plan_view_pairs, top_pairs,
+)
+from surfacenet_addon.rejection import RejectionModel, fit_logistic, reject_cubes, surface_voxels_per_cube
+from surfacenet_addon.view_embedding import (
+    SHIPPED_VIEW_PAIRS, EmbeddingConfig, ViewEmbedding, ViewPairModels, load_view_pair_weights, save_view_pair_weights,
+)
+from surfacenet_addon.view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
+from surfacenet_addon.volume import cube_margin
+
+shipped = pytest.mark.skipif(not os.path.exists(SHIPPED_VIEW_PAIRS), reason="no shipped view-pair weights")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """A held-out generated scene: 8 ring views of 96×72, 0.03 voxels (32 cubes of 32³)."""
+    from surfacenet_addon.synthetic_scene import write_scene
+
+    path = str(tmp_path_factory.mktemp("vp") / "scene")
+    write_scene(path, seed=900_007, n_views=8, size=(96, 72), voxel_size=0.03)
+    job = load_job(path)
+    images = [load_image(c.image_path, expected_size=(c.width, c.height)) for c in job.cameras]
+    views = ViewStack(images, np.stack([c.K for c in job.cameras]), np.stack([c.R for c in job.cameras]),
+                      np.stack([c.t for c in job.cameras]))
+    return job, views, np.load(os.path.join(path, "reference.npy"))
+
+
+def _random_models(seed=0):
+    torch.manual_seed(seed)
+    return ViewPairModels(ViewEmbedding(EmbeddingConfig()).eval(), PairWeightNet().eval(), RejectionModel(-4.0, 3.0, 1), {"test": True})
+
+
+# ---------------------------------------------------------------------------------------------
+# Embedding
+
+
+@shipped
+def test_embedding_puts_positives_closer_than_negatives_on_held_out_patches():
+    from surfacenet_addon.synthetic_scene import ring_rig
+    from surfacenet_addon.training.samples import render_scene
+    from surfacenet_addon.training.scene_generator import random_scene
+    from surfacenet_addon.training.view_pairs_training import PatchScene, triplet_accuracy
+
+    models = load_view_pair_weights()
+    seed = 970_001  # held out: neither SurfaceNet nor the embedding trained on it
+    rs = render_scene(random_scene(seed), ring_rig(8, (96, 72)), seed, noise_sigma=0.005)
+    res = triplet_accuracy(models.embedding, [PatchScene(seed, n_points=200, rendered=rs)], n_per_scene=160, seed=3)
+    assert res["n"] >= 100
+    assert res["triplet_accuracy"] >= 0.8, res
+    assert res["d_neg_mean"] > res["d_pos_mean"] + 0.2, res
+
+
+def test_embedding_is_unit_length_and_patches_mark_the_image():
+    from surfacenet_addon.view_embedding import PatchSampler
+
+    net = ViewEmbedding().eval()
+    img = np.zeros((40, 60, 3), np.uint8)
+    img[:, 30:] = 200
+    K = np.array([[[50.0, 0, 30], [0, 50, 20], [0, 0, 1]]])
+    views = ViewStack([img], K, np.eye(3)[None], np.zeros((1, 3)))
+    x, ok = PatchSampler(views).patches(torch.tensor([[0.0, 0, 2], [10.0, 0, 2]]), torch.tensor([0, 0]), 0.8)
+    assert x.shape == (2, 4, 64, 64) and ok.tolist() == [True, False]
+    assert x[0, 3].min() == 1 and x[1, 3].max() == 0  # all in the image / all outside
+    assert torch.all(x[0, :3, :, :28] < 0) and torch.all(x[0, :3, :, 36:] > 0)  # dark left, bright right
+    e = net(x)
+    torch.testing.assert_close(e.norm(dim=1), torch.ones(2))
+
+
+# ---------------------------------------------------------------------------------------------
+# Pair weights
+
+
+def test_softmax_weights_of_a_cube_sum_to_one():
+    g = torch.Generator().manual_seed(0)
+    scores = torch.randn(50, 28, generator=g) * 5
+    cand = torch.rand(50, 28, generator=g) < 0.4
+    cand[0] = False  # a cube without candidates
+    w = cube_softmax(scores, cand)
+    s = w.sum(1)
+    torch.testing.assert_close(s[1:][cand[1:].any(1)], torch.ones(int(cand[1:].any(1).sum())))
+    assert s[0] == 0 and torch.all(w[~cand] == 0) and torch.all(w >= 0)
+
+
+def test_r_is_symmetric_in_the_two_views():
+    net = PairWeightNet()
+    ei, ej = torch.nn.functional.normalize(torch.randn(2, 10, 128), dim=-1)
+    th, d = torch.rand(10), torch.rand(10)
+    torch.testing.assert_close(net(th, d, ei, ej), net(th, d, ej, ei))
+
+
+def test_top_pairs_follow_the_weights_and_cap_views():
+    V = 5
+    iu, ju = np.triu_indices(V, 1)
+    w = np.array([[0.4, 0.3, 0.1, 0.05, 0.05, 0.04, 0.03, 0.02, 0.005, 0.005]])
+    cand = np.ones_like(w, bool)
+    pairs, pw = top_pairs(w, cand, iu, ju, 3, V, max_pairs_per_view=2)
+    # (0,1) 0.4, (0,2) 0.3, (0,3) skipped (view 0 twice already), (0,4) skipped, (1,2) 0.05
+    assert pairs[0].tolist() == [[0, 1], [0, 2], [1, 2]]
+    np.testing.assert_allclose(pw[0], [0.4, 0.3, 0.05])
+    q = _pair_index(pairs, V)
+    assert [(iu[k], ju[k]) for k in q[0]] == [(0, 1), (0, 2), (1, 2)]
+
+
+def test_plan_has_select_pairs_format_and_geometric_mean_is_the_rule(scene):
+    job, views, _ = scene
+    from surfacenet_addon.pipeline import plan_cubes
+
+    grid, origins, gp, gw, _ = plan_cubes(job, PairRule())
+    s, nv = job.cube_size, 3
+    pts = cube_test_points(origins, grid.origin, grid.voxel_size, s)
+    cams = job.cameras
+    cov = view_coverage(pts, np.stack([c.K for c in cams]), np.stack([c.R for c in cams]), np.stack([c.t for c in cams]),
+                        np.array([[c.width, c.height] for c in cams], float))
+    ang = pair_angles(pts[:, -1], np.stack([c.center for c in cams]))
+    gp, gw, _ = select_pairs(cov, ang, nv)
+    models = _random_models()
+    for pairs, fusion in (("learned", "learned"), ("learned", "mean"), ("geometric", "learned"), ("geometric", "mean")):
+        plan = plan_view_pairs(models, views, pts[:, -1], s * grid.voxel_size, cov, ang, nv, PairRule(), pairs, fusion,
+                               rejection=False, geometric=(gp, gw))
+        assert plan.pairs.shape == gp.shape and plan.pairs.dtype == np.int16
+        assert plan.weights.shape == gw.shape and plan.weights.dtype == np.float32
+        assert np.all((plan.weights > 0) == (plan.pairs[..., 0] >= 0))
+        assert np.all(plan.weights.sum(1) <= 1 + 1e-5) if fusion == "learned" else np.all(plan.weights <= 1)
+        assert plan.keep.all()
+        if pairs == "geometric":
+            np.testing.assert_array_equal(plan.pairs, gp)
+        if fusion == "learned":  # best first
+            assert np.all(np.diff(plan.weights, axis=1)[plan.pairs[:, 1:, 0] >= 0] <= 1e-7) or pairs == "geometric"
+    same = plan_job_pairs(cams, views, grid, origins, s, nv, (gp, gw), "geometric", "mean", rejection=False)
+    np.testing.assert_array_equal(same.pairs, gp)
+    np.testing.assert_array_equal(same.weights, gw)
+
+
+# ---------------------------------------------------------------------------------------------
+# Rejection
+
+
+def test_logistic_fit_separates_and_pos_weight_moves_the_boundary():
+    rng = np.random.default_rng(0)
+    d = np.concatenate([rng.normal(0.4, 0.1, 500), rng.normal(1.0, 0.1, 500)])
+    y = np.concatenate([np.ones(500), np.zeros(500)])
+    a, b = fit_logistic(d, y)
+    m = RejectionModel(a, b)
+    assert a < 0 and 0.6 < m.d_max < 0.8
+    a2, b2 = fit_logistic(d, y, pos_weight=0.95)
+    assert RejectionModel(a2, b2).d_max > m.d_max
+    keep, counts = reject_cubes(m, torch.tensor([[0.3, 1.2], [1.1, 1.3], [0.0, 0.0]]),
+                                torch.tensor([[True, True], [True, True], [False, False]]))
+    assert keep.tolist() == [True, False, False]
+    assert counts["cubes_rejected"] == 2 and counts["rejected_dissimilar"] == 1 and counts["rejected_few_pairs"] == 1
+
+
+@shipped
+def test_rejection_keeps_every_cube_that_holds_surface(scene):
+    job, views, ref = scene
+    from surfacenet_addon.pipeline import plan_cubes
+
+    grid, origins, gp, gw, _ = plan_cubes(job, PairRule())
+    s = job.cube_size
+    plan = plan_job_pairs(job.cameras, views, grid, origins, s, 3, (gp, gw), "learned", "learned", rejection=True)
+    surf = surface_voxels_per_cube(origins, grid.origin, grid.voxel_size, s, cube_margin(s), ref, grid.shape)
+    assert surf.sum() > 1000 and (surf == 0).sum() >= 5
+    lost = (surf > 0) & ~plan.keep
+    assert not lost.any(), f"rejected {lost.sum()} cubes holding {surf[lost].sum()} surface voxels"
+    empty_skipped = float((~plan.keep & (surf == 0)).sum() / (surf == 0).sum())
+    print(f"empty cubes skipped: {empty_skipped:.0%} of {(surf == 0).sum()}")
+    assert plan.counts["cubes_rejected"] == int((~plan.keep).sum())
+    assert empty_skipped > 0.2
+
+
+# ---------------------------------------------------------------------------------------------
+# Weights file
+
+
+def test_weights_round_trip(tmp_path):
+    models = _random_models(1)
+    path = str(tmp_path / "vp.pt")
+    save_view_pair_weights(path, models)
+    back = load_view_pair_weights(path)
+    x = torch.randn(3, 4, 64, 64)
+    torch.testing.assert_close(back.embedding(x), models.embedding.half().float()(x), atol=2e-2, rtol=0)
+    assert back.rejection == models.rejection and back.meta == {"test": True}
+    blob = torch.load(path, weights_only=True)
+    assert all(v.dtype == torch.float16 for v in blob["embedding"]["state_dict"].values() if v.is_floating_point())
+    save_view_pair_weights(str(tmp_path / "again.pt"), back)
+    again = load_view_pair_weights(str(tmp_path / "again.pt"))
+    for a, b in zip(again.pair_weight.state_dict().values(), back.pair_weight.state_dict().values()):
+        torch.testing.assert_close(a, b)
+
+
+@shipped
+def test_shipped_weights_load_and_are_small():
+    models = load_view_pair_weights()
+    assert os.path.getsize(SHIPPED_VIEW_PAIRS) < 4e6
+    assert models.embedding.config.dim == 128 and models.pair_weight.config.hidden == 100
+    assert models.rejection.coef < 0
+
+
+def test_corrupt_or_wrong_files_give_clear_errors(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a torch file at all")
+    with pytest.raises(WeightsError, match="corrupt"):
+        load_view_pair_weights(str(bad))
+    path = str(tmp_path / "vp.pt")
+    save_view_pair_weights(path, _random_models())
+    data = open(path, "rb").read()
+    (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(WeightsError, match="corrupt"):
+        load_view_pair_weights(str(tmp_path / "cut.pt"))
+    torch.save({"format": "surfacenet-weights", "version": 1}, str(tmp_path / "other.pt"))
+    with pytest.raises(WeightsError, match="not a view-pair weights file"):
+        load_view_pair_weights(str(tmp_path / "other.pt"))
+    blob = torch.load(path, weights_only=True)
+    blob["embedding"]["state_dict"].pop("head.weight")
+    torch.save(blob, str(tmp_path / "short.pt"))
+    with pytest.raises(WeightsError, match="do not fit"):
+        load_view_pair_weights(str(tmp_path / "short.pt"))
+    with pytest.raises(WeightsError, match="not found"):
+        load_view_pair_weights(str(tmp_path / "missing.pt"))
