@@ -159,7 +159,7 @@ def bench_device(args, device: torch.device) -> dict:
         cases[(v, p, s, b)] = _net_case(model, v, PRECISIONS[p], s, b, device)
         flops[(v, p, s, b)] = network_flops(s) * b
     inner = {k: 3 for k in cases if k[0] == "matmul"}
-    load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    load0 = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
     t0 = time.perf_counter()
     best = _measure(cases, args.rounds, clock, device, inner)
     wall = time.perf_counter() - t0
@@ -167,9 +167,10 @@ def bench_device(args, device: torch.device) -> dict:
         "device": torch.cuda.get_device_name(device) if device.type == "cuda" else _cpu_name(),
         "threads": torch.get_num_threads() if device.type == "cpu" else None,
         "clock": args.clock if device.type == "cpu" else "wall",
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""),
         "rounds": args.rounds,
         "loadavg_before": load0,
-        "loadavg_after": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+        "loadavg_after": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
         "seconds": round(wall, 1),
         "flops_per_cube_s32": network_flops(32),
         "flops_per_cube_s64": network_flops(64),
@@ -220,7 +221,8 @@ def _cpu_name() -> str:
 
 def _print_table(res: dict, prefix: str, out):
     dev = prefix.rstrip("_") or "cpu"
-    out.write(f"\n== {dev}: {res['device']}  threads {res['threads']}  clock {res['clock']}  "
+    omp = f"  OMP_WAIT_POLICY={res['omp_wait_policy']}" if res.get("omp_wait_policy") else ""
+    out.write(f"\n== {dev}: {res['device']}  threads {res['threads']}{omp}  clock {res['clock']}  "
               f"rounds {res['rounds']}  load {res['loadavg_before']} -> {res['loadavg_after']}  ({res['seconds']} s)\n")
     for p in ("fp32", "bf16", "fp16"):
         if f"matmul_{p}_gflops" in res:

@@ -69,6 +69,7 @@ class _FoldedConv(nn.Module):
         self.register_buffer("w64", w64, persistent=False)
         self.register_buffer("b64", b64, persistent=False)
         self._c_source = c_source  # float64 CPU tensors, not moved with the module: C is built there
+        self.prepack = True
         self._cache = {}
 
     @classmethod
@@ -126,7 +127,7 @@ class _FoldedConv(nn.Module):
 
     def forward(self, h: torch.Tensor, post: str = "relu", fused: bool = True):
         """conv(h) (+ C) → post; post: relu | sigmoid | none."""
-        w, bias = self.params(h.dtype, h.device, h.shape if fused else None)
+        w, bias = self.params(h.dtype, h.device, h.shape if fused and self.prepack else None)
         p, d, st = [self.padding] * 3, [self.dilation] * 3, [1] * 3
         if not self.has_constant:
             if self.padding > 0:
@@ -158,10 +159,11 @@ class FusedSurfaceNet(nn.Module):
     upsampling, l5, y); the (s/2)³ and (s/4)³ layers always see the whole batch. On the CPU,
     1: oneDNN scales to two cores better on one 32³ sample than on four, and a sample's
     activations stay in cache (measured in docs/BENCHMARKS.md). None: the whole batch.
+    prepack: reorder each weight into oneDNN's blocked layout once (fused path only).
     """
 
     def __init__(self, model: SurfaceNet, dtype: torch.dtype = torch.bfloat16, fused: bool | None = None,
-                 device: torch.device | str = "cpu", full_res_chunk: int | None = 1):
+                 device: torch.device | str = "cpu", full_res_chunk: int | None = 1, prepack: bool = True):
         super().__init__()
         self.config = model.config
         self.dtype = dtype
@@ -176,6 +178,9 @@ class FusedSurfaceNet(nn.Module):
                 setattr(self, g, nn.ModuleList(_FoldedConv.from_bn_conv(m) for m in group if isinstance(m, nn.Sequential)))
             for name in ("s1", "s2", "s3", "s4", "y"):
                 setattr(self, name, _FoldedConv.from_bn_conv(getattr(model, name)))
+        for m in self.modules():
+            if isinstance(m, _FoldedConv):
+                m.prepack = prepack and fused
         self.to(self.device)
         self.eval()
 
