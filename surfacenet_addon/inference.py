@@ -16,12 +16,19 @@ changes, and why each change is exact:
   `torch.ops.mkldnn._convolution_pointwise.binary`): one pass over each activation instead
   of three (BN, conv, ReLU). Side outputs and y are 1×1×1 convs: BN folds into them exactly
   (no padding); y's sigmoid is fused too.
-- **Weights stored in the compute dtype** (bf16 on CPUs with AMX) and activations kept
-  channels_last_3d: no fp32 ↔ bf16 casts per call as under autocast.
+- **Weights stored in the compute dtype** (bf16 on CPUs with AMX), packed once into oneDNN's
+  blocked layout, and activations kept channels_last_3d: no fp32 ↔ bf16 casts and weight
+  reorders per call as under autocast.
+- **Full-resolution layers one sample at a time** (l1, the side outputs, l5, y); the (s/2)³
+  and (s/4)³ layers see the whole batch. Same arithmetic, better use of two cores, and only
+  one sample's full-resolution activations in memory.
+- Side outputs are upsampled and passed through the sigmoid in fp32 (torch's bf16 trilinear
+  kernel is slower), s3 and s4 together.
 
-The result matches the plain model to bf16 rounding (tests/backend/test_inference.py).
-On CUDA (and where oneDNN is missing) the same folded network runs with plain ops
-(conv3d + add + relu), cuDNN picks its kernels.
+The result matches the plain model to fp32 rounding in fp32 and to bf16 rounding in bf16
+(tests/backend/test_inference.py); docs/BENCHMARKS.md has the measured gains. On CUDA (and
+where oneDNN is missing) the same folded network runs with plain ops (conv3d + add + relu)
+and cuDNN picks the kernels (not measured yet: no GPU was available).
 """
 from __future__ import annotations
 
@@ -59,16 +66,15 @@ class _FoldedConv(nn.Module):
     for a padded conv. Holds float64 masters and casts (and packs) on first use per dtype.
 
     w64: (Cout, Cin, k, k, k) the folded weight W·a; b64: (Cout,) its bias (for 1×1×1: the
-    whole shift folded in; for padded convs C carries the bias). For C: the unfolded W
-    (Cout, Cin_all, ...), the BN shift b (Cin_all,) and the conv bias, or None for a part of
-    a part without C."""
+    whole shift folded in; for padded convs C carries the bias). c_source (padded convs only):
+    the unfolded W, the BN shift b (Cin,) and the conv bias, from which C is built."""
 
     def __init__(self, w64, b64, padding, dilation, c_source=None):
         super().__init__()
         self.padding, self.dilation = int(padding), int(dilation)
         self.register_buffer("w64", w64, persistent=False)
         self.register_buffer("b64", b64, persistent=False)
-        self._c_source = c_source  # float64 CPU tensors, not moved with the module: C is built there
+        self._c_source = c_source  # float64, not a buffer: never cast by module.to(dtype)
         self.prepack = True
         self._cache = {}
 
@@ -130,8 +136,6 @@ class _FoldedConv(nn.Module):
         w, bias = self.params(h.dtype, h.device, h.shape if fused and self.prepack else None)
         p, d, st = [self.padding] * 3, [self.dilation] * 3, [1] * 3
         if not self.has_constant:
-            if self.padding > 0:
-                bias = None  # a part without C: the bias lives in C
             if fused:
                 return torch.ops.mkldnn._convolution_pointwise(h, w, bias, p, st, d, 1, post, [], "")
             out = F.conv3d(h, w, bias, padding=p, dilation=d)
