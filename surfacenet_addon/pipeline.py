@@ -28,6 +28,8 @@ from .surface_extraction import extract_surface
 from .ply import write_ply
 from .view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
 from .volume import core_mask, cube_margin, make_grid, tile_cubes
+from .inference import optimise
+from .surfacenet import SurfaceNet
 from .weights import load_weights
 
 #: Voxels whose fused probability stays below this for every N_v are dropped before the
@@ -43,8 +45,8 @@ class RunOptions:
     """auto | fp32 | bf16 | fp16."""
     cubes_per_batch: int = 4
     """Cubes whose CVCs are built together; the network sees cubes_per_batch · N_v pairs."""
-    net_batch: int = 8
-    """Pairs per network call."""
+    net_batch: int | None = None
+    """Pairs per network call (None: 8 at s = 32, 2 at s = 64 — the same speed, less memory)."""
     threads: int | None = None
     """Torch intra-op threads (None: all cores)."""
     pair_rule: PairRule = field(default_factory=PairRule)
@@ -193,11 +195,14 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     K = np.stack([c.K for c in job.cameras])
     R = np.stack([c.R for c in job.cameras])
     t = np.stack([c.t for c in job.cameras])
-    # One model and one copy of the images per device; batches go round-robin.
-    workers = [
-        (rt.prepare_model(copy.deepcopy(model) if i else model), rt, cvc_mod.ViewStack(images, K, R, t, device=rt.device))
-        for i, rt in enumerate(runtimes)
-    ]
+    # One model and one copy of the images per device; batches go round-robin. SurfaceNet
+    # runs in its exact inference form (BatchNorm folded, fused convolutions: inference.py).
+    def device_model(rt):
+        if isinstance(model, SurfaceNet):
+            return optimise(model, rt)
+        return rt.prepare_model(copy.deepcopy(model))
+
+    workers = [(device_model(rt), rt, cvc_mod.ViewStack(images, K, R, t, device=rt.device)) for rt in runtimes]
     del images
     lap("load", t0)
     if cancel():
@@ -355,9 +360,10 @@ def _process_batch(model, runtime, views, grid, origins, pairs, weights, s, opti
     second = torch.tensor([samples[(b, int(pairs[b, k, 1]))] for b, k in zip(slot_b, slot_k)], dtype=torch.long)
     probs = torch.zeros(B, P, s, s, s)
     with torch.inference_mode(), runtime.autocast():
-        for a in range(0, len(first), options.net_batch):
-            sl = slice(a, a + options.net_batch)
-            x = runtime.prepare_input(cvc_mod.pair_input(cvc, first[sl], second[sl]))
+        nb = options.net_batch or (8 if s <= 32 else 2)
+        for a in range(0, len(first), nb):
+            sl = slice(a, a + nb)
+            x = cvc_mod.pair_input(cvc, first[sl], second[sl]).to(runtime.device)
             y = model(x).float().cpu()[:, 0]
             probs[slot_b[sl], slot_k[sl]] = y
     timings["network"] = timings.get("network", 0.0) + time.perf_counter() - t0
