@@ -99,6 +99,8 @@ def main(argv=None) -> int:
     ap.add_argument("--views", type=int, default=16)
     ap.add_argument("--size", type=int, nargs=2, default=(160, 120))
     ap.add_argument("--voxel-size", type=float, default=0.02)
+    ap.add_argument("--box-scale", type=float, default=1.0,
+                    help="scale of the volume around the objects (1: write_scene's tight box; 2: twice as wide and high)")
     ap.add_argument("--weights", default=None, help="SurfaceNet weights (default: shipped, else runs/main/best.pt)")
     ap.add_argument("--view-pair-weights", default=None, help="e, r, rejection weights (default: shipped)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1: best on a shared CPU)")
@@ -118,7 +120,9 @@ def main(argv=None) -> int:
     for i in range(a.scenes):
         seed = SEED0 + i
         path = os.path.join(tmp, f"scene{seed}")
-        write_scene(path, seed=seed, n_views=a.views, size=tuple(a.size), voxel_size=a.voxel_size)
+        b = a.box_scale
+        write_scene(path, seed=seed, n_views=a.views, size=tuple(a.size), voxel_size=a.voxel_size,
+                    bbox=(-1.3 * b, -1.3 * b, -0.1, 1.3 * b, 1.3 * b, 1.3 * b))
         job = load_job(path)
         job.params.nv = 6
         ref = np.load(os.path.join(path, "reference.npy"))

@@ -1,7 +1,9 @@
 """Early rejection of empty cubes (paper sec. 5): before any colored voxel cube is built, a
 logistic regression on the embedding distance d of each candidate view pair says whether the
 two views see similar patches at the cube's centre, p = σ(a·d + b); a cube is skipped when
-fewer than N_min of its candidate pairs have p ≥ 0.5.
+fewer than N_min of its candidate pairs have p ≥ 0.5 — or, for a cube with fewer than N_min
+candidate pairs at all (at the edge of the views' fields), when not all of them do: such a
+cube has too little evidence to be called empty by the count alone.
 
 A surface point seen by both views looks alike in both (small d); in front of or behind the
 surface the two views see different places (parallax), or one view is occluded, and d is
@@ -62,14 +64,14 @@ def reject_cubes(model: RejectionModel, d: torch.Tensor, candidate: torch.Tensor
 
     d: (C, Q) distance of each candidate pair (any value where candidate is False);
     candidate: (C, Q) bool; n_min: None for the model's.
-    Returns keep (C,) bool numpy and counts {"cubes_rejected", "rejected_dissimilar" (enough
-    candidate pairs, too few similar), "rejected_few_pairs" (fewer than n_min candidate pairs
-    at all), "similar_pairs_median" (over kept cubes)}.
+    Returns keep (C,) bool numpy and counts {"cubes_rejected", "rejected_dissimilar" (at
+    least n_min candidate pairs, fewer than n_min similar), "rejected_few_pairs" (fewer than
+    n_min candidate pairs, not all similar), "similar_pairs_median" (over kept cubes)}.
     """
     n_min = model.n_min if n_min is None else int(n_min)
     sim = similar_pairs(model, d, candidate).sum(1)
     n_cand = candidate.sum(1)
-    keep = sim >= n_min
+    keep = (sim >= torch.clamp(n_cand, max=n_min)) & (n_cand > 0)
     few = (~keep) & (n_cand < n_min)
     counts = {
         "cubes_rejected": int((~keep).sum()),

@@ -378,14 +378,18 @@ def calibration_rows(net, work_dir: str, scenes=CALIBRATION_SCENES, rule: PairRu
     return np.concatenate(rows)
 
 
-def calibrate_rule(model: RejectionModel, rows: np.ndarray, margin: float = 0.05) -> tuple[RejectionModel, dict]:
-    """The (N_min ∈ {1, 2, 3}, d_max) that skips the most empty calibration cubes while no
-    cube holding surface is lost, with d_max raised by `margin` for safety; the fitted slope
-    is kept and the bias moved so that p = 0.5 at d_max. → (model, figures)."""
+def calibrate_rule(model: RejectionModel, rows: np.ndarray, margin: float = 0.1, n_mins=(1,)) -> tuple[RejectionModel, dict]:
+    """The (N_min ∈ n_mins, d_max) that skips the most empty calibration cubes while no cube
+    holding surface is lost, with d_max raised by `margin` for safety; the fitted slope is
+    kept and the bias moved so that p = 0.5 at d_max. → (model, figures).
+    N_min = 1 only by default: larger N_min skipped a few more calibration cubes but lost
+    surface cubes on other scenes (the margin it leaves is thinner)."""
     surf = rows[:, 0]
+    n_cand = (rows[:, 1:] < 9).sum(1)  # candidates counted up to 3
     best = None
-    for n_min in (1, 2, 3):
-        dn = rows[:, n_min]
+    for n_min in n_mins:
+        k = np.clip(np.minimum(n_min, n_cand), 1, 3)  # rejection.reject_cubes' rule
+        dn = rows[np.arange(len(rows)), k]
         need = dn[surf > 0].max() + margin  # every surface cube keeps n_min similar pairs
         skipped = float(((dn > need) & (surf == 0)).sum() / max((surf == 0).sum(), 1))
         if best is None or skipped > best[2] + 1e-9:
@@ -590,8 +594,22 @@ def main(argv=None) -> int:
     ap.add_argument("--scene-cache", default=None, help="folder keeping the renders between runs")
     ap.add_argument("--resume", action="store_true", help="continue the embedding from OUT.embedding.ckpt")
     ap.add_argument("--skip-embedding", action="store_true", help="use OUT.embedding.ckpt as it is")
+    ap.add_argument("--recalibrate", action="store_true",
+                    help="only redo the cube rule's calibration (stage 2, last step) of the weights in OUT")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
+    if a.recalibrate:
+        from ..view_embedding import load_view_pair_weights
+
+        models = load_view_pair_weights(a.out)
+        fitted = models.meta.get("rejection", {}).get("calibration", {}).get("fitted_d_max", models.rejection.d_max)
+        models.rejection, cal = calibrate_rule(models.rejection, calibration_rows(models.embedding, os.path.dirname(os.path.abspath(a.out))))
+        cal["fitted_d_max"] = fitted
+        models.meta["rejection"] = {**models.meta.get("rejection", {}), **models.rejection.to_dict(), "d_max": models.rejection.d_max,
+                                    "calibration": cal}
+        save_view_pair_weights(a.out, models)
+        log(f"recalibrated: {cal}")
+        return 0
     torch.manual_seed(0)
     t_all = time.time()
     report: dict = {"args": vars(a)}
