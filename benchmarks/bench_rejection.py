@@ -105,6 +105,8 @@ def main(argv=None) -> int:
     ap.add_argument("--view-pair-weights", default=None, help="e, r, rejection weights (default: shipped)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1: best on a shared CPU)")
     ap.add_argument("--skip-network", action="store_true", help="rejection figures only")
+    ap.add_argument("--scene-dirs", nargs="*", default=None,
+                    help="use these already written scenes (synthetic_scene folders) instead of rendering new ones")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     import torch
@@ -117,12 +119,13 @@ def main(argv=None) -> int:
     tmp = tempfile.mkdtemp(prefix="bench_rejection_")
     out = {"args": {k: v for k, v in vars(a).items()}, "surfacenet_weights": weights, "scenes": []}
     tot = {}
-    for i in range(a.scenes):
-        seed = SEED0 + i
-        path = os.path.join(tmp, f"scene{seed}")
-        b = a.box_scale
-        write_scene(path, seed=seed, n_views=a.views, size=tuple(a.size), voxel_size=a.voxel_size,
-                    bbox=(-1.3 * b, -1.3 * b, -0.1, 1.3 * b, 1.3 * b, 1.3 * b))
+    todo = [(None, d) for d in a.scene_dirs] if a.scene_dirs else [(SEED0 + i, os.path.join(tmp, f"scene{SEED0 + i}")) for i in range(a.scenes)]
+    for seed, path in todo:
+        if seed is not None:
+            b = a.box_scale
+            write_scene(path, seed=seed, n_views=a.views, size=tuple(a.size), voxel_size=a.voxel_size,
+                        bbox=(-1.3 * b, -1.3 * b, -0.1, 1.3 * b, 1.3 * b, 1.3 * b))
+        seed = seed if seed is not None else os.path.basename(path)
         job = load_job(path)
         job.params.nv = 6
         ref = np.load(os.path.join(path, "reference.npy"))
@@ -144,7 +147,7 @@ def main(argv=None) -> int:
                 for tag, opts in (("learned_rej", dict(pairs="learned", fusion="learned", rejection=True)),
                                   ("learned_norej", dict(pairs="learned", fusion="learned", rejection=False)),
                                   ("geometric_norej", dict(pairs="geometric", fusion="mean", rejection=False))):
-                    rep, cache = run(job, path, tag, weights, threads=a.threads, view_pair_weights=a.view_pair_weights, **opts)
+                    rep, cache = run(job, tmp, tag, weights, threads=a.threads, view_pair_weights=a.view_pair_weights, **opts)
                     runs[tag] = (rep, cache)
                     print(f"  {tag}: {rep['cubes_processed']} cubes, {rep['seconds']['total']:.1f} s "
                           f"(network {rep['seconds'].get('network', 0):.1f} s)", flush=True)
