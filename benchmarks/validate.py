@@ -11,7 +11,10 @@ json`), at τ = 0.7, γ = 0.8, N_v = 5, s = 32 with
     photo-consistency   the classical baseline (`--method photo-consistency`),
 evaluates each PLY against reference.npy the way DTU does (surfacenet_addon.evaluation: both
 clouds thinned to half a voxel, outliers over 50 voxels left out) plus an F-score at one
-voxel, prints one table and writes OUT/summary.json (and OUT/table.txt).
+voxel, prints one table and writes OUT/summary.json (and OUT/table.txt). The two baselines
+also get a row (marked *) at their best τ × γ per scene, re-thresholded from their own result
+caches: at the method's defaults a baseline may keep almost nothing, and the comparison
+should not rest on that (--no-tune leaves these rows out).
 
 --ablation adds, on the trained run's result cache (no network: surface_extraction),
 τ ∈ {0.5, 0.7, 0.9} × γ ∈ {0, 0.5, 0.8, 1}, the adaptive threshold β ∈ {0, 3, 6, 9}
@@ -46,6 +49,10 @@ DEFAULT_OUT = os.path.join(ROOT, "runs", "validate")
 DEFAULT_NERF = os.path.join(ROOT, "..", "shared", "data", "nerf_synthetic_lego")
 
 METHODS = ("trained", "untrained", "photo-consistency")
+#: Methods that also get a row at their best τ × γ (tuned on their own cache, per scene).
+BASELINES = ("untrained", "photo-consistency")
+TUNED_NOTE = ("* the baseline at its best τ × γ per scene (by F@1vox, re-thresholding its own result cache): "
+              "an oracle choice that favours the baselines")
 #: What issue 3 asks of the trained network at τ = 0.7, γ = 0.8 (in voxels): metric → bound.
 TARGETS = {"accuracy_median_vox": 0.5, "completeness_median_vox": 0.5,
            "accuracy_mean_vox": 1.0, "completeness_mean_vox": 1.5}
@@ -251,6 +258,16 @@ def ablation_settings() -> list[dict]:
     return out
 
 
+def tuning_settings() -> list[dict]:
+    """The constant-threshold grid τ × γ a baseline is tuned over."""
+    return [{"tau": t, "gamma": g, "beta": None} for t in TAUS for g in GAMMAS]
+
+
+def best_setting(rows: list[dict], key: str = "fscore_1vox") -> dict:
+    """The row with the highest `key` (NaN counts as worst; the first of equals wins)."""
+    return max(rows, key=lambda r: r[key] if np.isfinite(r.get(key, np.nan)) else -np.inf)
+
+
 def setting_label(s: dict) -> str:
     if s.get("beta") is not None:
         return f"adaptive β={s['beta']:g} γ={s['gamma']:g}"
@@ -398,7 +415,7 @@ def format_nerf(res: dict) -> str:
 
 def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = False, nerf: str | None = None,
              threads: int | None = None, device: str = "auto", methods=METHODS, log=None,
-             nerf_views: int = 30, nerf_grid: int = 160) -> dict:
+             nerf_views: int = 30, nerf_grid: int = 160, tune: bool = True) -> dict:
     """Run everything; returns the summary dict (also written to out/summary.json)."""
     from surfacenet_addon.evaluation import load_reference
     from surfacenet_addon.job import load_job
@@ -430,6 +447,17 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
                 entry["methods"][method] = {"metrics": row, "report": rep}
                 table.append((name, method, row))
                 log(format_table([(name, method, row)]).splitlines()[-1])
+            if tune:
+                for method in (m for m in BASELINES if m in entry["methods"]):
+                    e = entry["methods"][method]
+                    if "error" in e["report"]:
+                        continue
+                    best = best_setting(ablate_cache(os.path.join(out, name, f"{method}.npz"), ref, tuning_settings()))
+                    # the run's time: re-thresholding its cache costs next to nothing
+                    best["extract_seconds"], best["seconds"] = best["seconds"], e["metrics"].get("seconds")
+                    e["tuned"] = best
+                    table.append((name, method + "*", e["tuned"]))
+                    log(format_table([(name, method + "*", e["tuned"])]).splitlines()[-1])
             trained_ok = "trained" in entry["methods"] and "error" not in entry["methods"]["trained"]["report"]
             if ablation and trained_ok:
                 cache = os.path.join(out, name, "trained.npz")
@@ -448,8 +476,17 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
             rows = [e["methods"][method]["metrics"] for e in summary["scenes"].values() if method in e["methods"]]
             summary["aggregate"][method] = aggregate(rows)
             table.append(("mean", method, summary["aggregate"][method]))
+            tuned = [e["methods"][method]["tuned"] for e in summary["scenes"].values()
+                     if "tuned" in e["methods"].get(method, {})]
+            if tuned:
+                summary["aggregate"][method + "*"] = aggregate(tuned)
+                table.append(("mean", method + "*", summary["aggregate"][method + "*"]))
         text = [format_table(table, "SurfaceNet validation (accuracy and completeness in voxels; τ=0.7, γ=0.8, "
                                     "N_v=5, s=32)")]
+        notes = ["— : no points (in some scene, for a mean): no distance to average"]
+        if any(m + "*" in summary["aggregate"] for m in BASELINES):
+            notes.append(TUNED_NOTE)
+        text[-1] += "\n" + "\n".join(notes)
         if "trained" in methods and summary["scenes"]:
             summary["target_check"] = check_targets(summary["aggregate"]["trained"])
             text.append(format_targets(summary["target_check"]))
@@ -500,6 +537,8 @@ def main(argv=None) -> int:
     p.add_argument("--nerf-grid", type=int, default=160,
                    help="voxels along the lego's longest side (160: a voxel spans ~4 px at 800×800)")
     p.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {','.join(METHODS)}")
+    p.add_argument("--no-tune", action="store_true",
+                   help="leave out the baselines' rows at their best τ × γ (re-thresholded from their caches)")
     p.add_argument("--threads", type=int, default=None, help="torch threads per run (default: all cores)")
     p.add_argument("--device", default="auto")
     a = p.parse_args(argv)
@@ -524,7 +563,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     summary = validate(scenes, os.path.abspath(a.out), a.weights, a.ablation, a.nerf, a.threads, a.device, methods,
                        log=lambda m: print(m, file=sys.stderr, flush=True), nerf_views=a.nerf_views,
-                       nerf_grid=a.nerf_grid)
+                       nerf_grid=a.nerf_grid, tune=not a.no_tune)
     print(summary["table"])
     print(f"\n{len(scenes)} scenes in {time.perf_counter() - t0:.0f} s; wrote {os.path.join(a.out, 'summary.json')}",
           file=sys.stderr)

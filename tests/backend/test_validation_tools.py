@@ -96,6 +96,13 @@ def test_ablation_settings_cover_the_paper_grid():
     assert V.setting_label({"tau": 0.7, "gamma": 0.8, "beta": 6.0}).startswith("adaptive β=6")
 
 
+def test_best_setting_takes_the_highest_fscore_and_skips_nan():
+    rows = [{"tau": 0.5, "fscore_1vox": NAN}, {"tau": 0.7, "fscore_1vox": 0.3}, {"tau": 0.9, "fscore_1vox": 0.6},
+            {"tau": 0.95, "fscore_1vox": 0.6}]
+    assert V.best_setting(rows)["tau"] == 0.9
+    assert len(V.tuning_settings()) == 12 and all(s["beta"] is None for s in V.tuning_settings())
+
+
 # --------------------------------------------------------------------------- commands and scenes
 
 
@@ -275,7 +282,11 @@ def test_validate_runs_all_methods_on_a_tiny_scene(tmp_path, capsys):
         assert (out / "scene" / f"{method}.ply").is_file()
     assert entry["methods"]["photo-consistency"]["report"]["method"] == "photo-consistency"
     assert entry["methods"]["untrained"]["report"]["weights_meta"]["untrained"] is True
-    assert set(summary["aggregate"]) == set(V.METHODS)
+    assert set(V.METHODS) <= set(summary["aggregate"])
+    for method in V.BASELINES:  # tuned over τ × γ on their own caches
+        tuned = entry["methods"][method]["tuned"]
+        assert (tuned["tau"], tuned["gamma"]) in {(s["tau"], s["gamma"]) for s in V.tuning_settings()}
+        assert summary["aggregate"][method + "*"]["scenes"] == 1
     assert set(summary["target_check"]) == set(V.TARGETS)
     printed = capsys.readouterr().out
     assert "photo-consistency" in printed and "targets" in printed
