@@ -472,21 +472,22 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
             _write(summary, out)
 
         summary["aggregate"] = {}
-        for method in methods:
-            rows = [e["methods"][method]["metrics"] for e in summary["scenes"].values() if method in e["methods"]]
-            summary["aggregate"][method] = aggregate(rows)
-            table.append(("mean", method, summary["aggregate"][method]))
-            tuned = [e["methods"][method]["tuned"] for e in summary["scenes"].values()
-                     if "tuned" in e["methods"].get(method, {})]
-            if tuned:
-                summary["aggregate"][method + "*"] = aggregate(tuned)
-                table.append(("mean", method + "*", summary["aggregate"][method + "*"]))
-        text = [format_table(table, "SurfaceNet validation (accuracy and completeness in voxels; τ=0.7, γ=0.8, "
-                                    "N_v=5, s=32)")]
-        notes = ["— : no points (in some scene, for a mean): no distance to average"]
-        if any(m + "*" in summary["aggregate"] for m in BASELINES):
-            notes.append(TUNED_NOTE)
-        text[-1] += "\n" + "\n".join(notes)
+        text = []
+        if summary["scenes"]:
+            for method in methods:
+                rows = [e["methods"][method]["metrics"] for e in summary["scenes"].values() if method in e["methods"]]
+                summary["aggregate"][method] = aggregate(rows)
+                table.append(("mean", method, summary["aggregate"][method]))
+                tuned = [e["methods"][method]["tuned"] for e in summary["scenes"].values()
+                         if "tuned" in e["methods"].get(method, {})]
+                if tuned:
+                    summary["aggregate"][method + "*"] = aggregate(tuned)
+                    table.append(("mean", method + "*", summary["aggregate"][method + "*"]))
+            notes = ["— : no points (in some scene, for a mean): no distance to average"]
+            if any(m + "*" in summary["aggregate"] for m in BASELINES):
+                notes.append(TUNED_NOTE)
+            text.append(format_table(table, "SurfaceNet validation (accuracy and completeness in voxels; τ=0.7, "
+                                            "γ=0.8, N_v=5, s=32)") + "\n" + "\n".join(notes))
         if "trained" in methods and summary["scenes"]:
             summary["target_check"] = check_targets(summary["aggregate"]["trained"])
             text.append(format_targets(summary["target_check"]))
@@ -527,7 +528,8 @@ def _write(summary: dict, out: str) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--scenes", default=DEFAULT_SCENES, help="a scene folder, or a folder of them (default: runs/cycles_val)")
+    p.add_argument("--scenes", default=DEFAULT_SCENES,
+                   help="a scene folder, or a folder of them (default: runs/cycles_val); 'none' with --nerf")
     p.add_argument("--weights", default=None, help="weights to validate (default: the shipped weights)")
     p.add_argument("--out", default=DEFAULT_OUT, help="folder for the runs, summary.json and table.txt")
     p.add_argument("--ablation", action="store_true", help="τ × γ, β and s = 32 vs 64")
@@ -556,9 +558,9 @@ def main(argv=None) -> int:
         print(f"error: weights file not found: {a.weights}", file=sys.stderr)
         return 2
     scenes = find_scenes(a.scenes)
-    if not scenes:
+    if not scenes and not a.nerf:
         print(f"error: no scenes (job.json + reference.npy) in {a.scenes}; make them with "
-              ".venv/bin/python benchmarks/cycles_scenes.py", file=sys.stderr)
+              ".venv/bin/python benchmarks/cycles_scenes.py (or give --nerf alone)", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     summary = validate(scenes, os.path.abspath(a.out), a.weights, a.ablation, a.nerf, a.threads, a.device, methods,
