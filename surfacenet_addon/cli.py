@@ -66,6 +66,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--threads", type=int, default=None)
     r.add_argument("--method", default="surfacenet", choices=["surfacenet", "photo-consistency"],
                    help="photo-consistency: the classical baseline, for comparisons")
+    r.add_argument("--pairs", default="learned", choices=["learned", "geometric"],
+                   help="view pairs per cube: learned r(θ, d, e_i, e_j) or the geometric rule")
+    r.add_argument("--fusion", default="learned", choices=["learned", "mean"],
+                   help="fuse the pairs with the learned weights or the plain mean")
+    r.add_argument("--no-rejection", action="store_true", help="run the network on every cube (no early rejection)")
+    r.add_argument("--view-pair-weights", default=None, help="e, r and rejection weights (default: the shipped ones)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--shard", default="0/1", metavar="I/N",
                    help="compute only shard I of N (0-based); join the parts with 'merge'")
@@ -129,7 +135,8 @@ def cmd_reconstruct(a) -> int:
         raise SurfaceNetError(f"--shard must look like I/N (e.g. 0/4), got {a.shard!r}") from None
     rec = reconstruct(
         job,
-        RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard),
+        RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard, pairs=a.pairs,
+                   fusion=a.fusion, rejection=not a.no_rejection, view_pair_weights=a.view_pair_weights),
         progress=None if a.quiet else _progress_bar(),
         log=None if a.quiet else (lambda m: print(m, file=sys.stderr)),
     )
@@ -138,7 +145,8 @@ def cmd_reconstruct(a) -> int:
     if not a.quiet:
         secs = rep["seconds"]
         print(
-            f"{rep['points']:,} points from {rep['cubes_processed']} cubes ({rep['view_pairs']} view pairs) "
+            f"{rep['points']:,} points from {rep['cubes_processed']} cubes ({rep['view_pairs']} view pairs, "
+            f"{rep['cubes_rejected']} rejected early) "
             f"in {secs['total']:.1f} s on {rep['device']} ({rep['precision']})",
             file=sys.stderr,
         )

@@ -25,6 +25,7 @@ from .job import Job
 from .result_cache import ResultCache, save_cache
 from .runtime import choose_runtime, set_threads
 from .surface_extraction import extract_surface
+from .pair_weighting import plan_job_pairs
 from .ply import write_ply
 from .view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
 from .volume import core_mask, cube_margin, make_grid, tile_cubes
@@ -57,6 +58,14 @@ class RunOptions:
     devices: list[str] | None = None
     """Devices to spread batches over; None: the job's device, or every local GPU when the
     job says auto and there are several."""
+    pairs: str = "learned"
+    """learned (r(θ, d, e_i, e_j), paper sec. 4.1) or geometric (the view_pairs rule)."""
+    fusion: str = "learned"
+    """learned (the softmax weights of r) or mean (every chosen pair weighs 1)."""
+    rejection: bool = True
+    """Skip the cubes the logistic model on the pair distances calls empty (paper sec. 5)."""
+    view_pair_weights: str | None = None
+    """e, r and rejection weights; None: the shipped ones (absent: geometric, mean, no rejection)."""
     shard: tuple[int, int] = (0, 1)
     """(i, n): run only every n-th batch of cubes, starting at batch i; `shards.merge_caches`
     joins the n partial caches into exactly the single run's cache."""
@@ -205,6 +214,13 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     workers = [(device_model(rt), rt, cvc_mod.ViewStack(images, K, R, t, device=rt.device)) for rt in runtimes]
     del images
     lap("load", t0)
+    # Learned pairs and weights, early rejection: rejected cubes leave the plan (and the
+    # cache) like the unseen ones, so every shard still plans the same cubes.
+    t0 = time.perf_counter()
+    plan = plan_job_pairs(job.cameras, workers[0][2], grid, origins, s, nv, (pairs, weights), options.pairs,
+                          options.fusion, options.rejection, options.view_pair_weights, options.pair_rule, log)
+    origins, pairs, weights = origins[plan.keep], plan.pairs[plan.keep], plan.weights[plan.keep]
+    lap("select", t0)
     if cancel():
         raise Cancelled("cancelled")
 
@@ -274,7 +290,8 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
 
     report = {
         **counts,
-        "cubes_rejected": 0,
+        "cubes_rejected": int(plan.counts["cubes_rejected"]),
+        "view_selection": plan.counts,
         "cubes_processed": int(cube_done.sum()),
         "shard": [shard_i, shard_n],
         "view_pairs": int((weights > 0).sum()),
