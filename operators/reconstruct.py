@@ -293,20 +293,21 @@ class SURFACENET_OT_reconstruct(bpy.types.Operator):
         st = self._state(context)
         st.message, st.message_is_error = text, error
 
+    def _stop(self, context, e: SurfaceNetError) -> set:
+        """Show why the run stopped in the panel and the status bar; a cancel is a warning."""
+        error = not isinstance(e, Cancelled)
+        self._message(context, str(e), error)
+        self.report({"ERROR" if error else "WARNING"}, str(e))
+        return {"CANCELLED"}
+
     def execute(self, context):
         """Blocking: for scripts and background mode (no timers there)."""
         scene = context.scene
         try:
             obj, prepared, outcome = run_blocking(scene, options_from_scene(scene), backend_config(context),
                                                   context.selected_objects, ProgressPrinter(), context.view_layer)
-        except Cancelled as e:
-            self._message(context, str(e), False)
-            self.report({"WARNING"}, str(e))
-            return {"CANCELLED"}
-        except SurfaceNetError as e:
-            self._message(context, str(e), True)
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        except SurfaceNetError as e:  # Cancelled included
+            return self._stop(context, e)
         for w in outcome.warnings + prepared.warnings:
             self.report({"WARNING"}, w)
         text = f"{obj.name}: {obj.surfacenet.point_count:,} points"
@@ -323,9 +324,7 @@ class SURFACENET_OT_reconstruct(bpy.types.Operator):
             self.prepared = prepare_job(scene, options_from_scene(scene), config, context.selected_objects)
             self.run = start_run(self.prepared, config)
         except SurfaceNetError as e:
-            self._message(context, str(e), True)
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+            return self._stop(context, e)
         for w in self.prepared.warnings:
             self.report({"WARNING"}, w)
         _current["run"] = self.run
@@ -385,14 +384,8 @@ class SURFACENET_OT_reconstruct(bpy.types.Operator):
                                  f"{self.prepared.job_dir}")
             layer = context.view_layer if context.scene == scene else None
             obj = finish_run(scene, self.prepared, outcome, layer)
-        except Cancelled as e:
-            self._message(context, str(e), False)
-            self.report({"WARNING"}, str(e))
-            return {"CANCELLED"}
-        except SurfaceNetError as e:
-            self._message(context, str(e), True)
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        except SurfaceNetError as e:  # Cancelled included
+            return self._stop(context, e)
         for w in outcome.warnings:
             self.report({"WARNING"}, w)
         text = f"{obj.name}: {obj.surfacenet.point_count:,} points"

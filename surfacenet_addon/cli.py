@@ -32,13 +32,6 @@ def _progress_bar(stream=sys.stderr):
     return show
 
 
-def _floats(n):
-    def parse(s):
-        return [float(x) for x in s]
-
-    return parse
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m surfacenet_addon", description="SurfaceNet multi-view stereo")
     sub = p.add_subparsers(dest="command", required=True)
@@ -152,8 +145,6 @@ def cmd_reconstruct(a) -> int:
         )
         print("time per stage: " + ", ".join(f"{k} {v:.2f}s" for k, v in secs.items() if k != "total"), file=sys.stderr)
         print(f"wrote {paths['ply']}", file=sys.stderr)
-    if not a.report and os.path.exists(report):
-        pass  # the report sits next to the PLY; --report only chooses another place
     return 0
 
 
