@@ -2,8 +2,13 @@
 
 Stages (each timed for the report): load images and check the job; tile the volume and
 choose view pairs per cube; for batches of cubes build colored voxel cubes and run
-SurfaceNet on every pair; keep each cube's candidate voxels with their per-pair
-probabilities (the result cache); extract the surface with the job's τ, γ, β, N_v; write.
+SurfaceNet on every pair; spool each cube's candidate voxels with their per-pair
+probabilities to disk as they come (candidate_spool.py), and read them back as the result
+cache; extract the surface with the job's τ, γ, β, N_v; write.
+
+Memory follows the surface, not the volume: what every run needs (images, network, the
+per-cube plan) is checked up front, the candidate voxels after each batch; either check
+stops the run with a ResourceError that says what to change.
 """
 from __future__ import annotations
 
@@ -18,6 +23,7 @@ import numpy as np
 import torch
 
 from . import colored_voxel_cube as cvc_mod
+from .candidate_spool import CandidateSpool
 from .cube_batch import CANDIDATE_FLOOR, candidate_rays, process_batch
 from .errors import Cancelled, InputError, ResourceError
 from .images import load_image
@@ -48,7 +54,9 @@ class RunOptions:
     """Torch intra-op threads (None: all cores)."""
     pair_rule: PairRule = field(default_factory=PairRule)
     memory_budget: float | None = None
-    """Bytes the run may use; None: half of the available memory."""
+    """Bytes the run may use; None: half of the available memory. Checked up front for
+    what every run needs (images, network, cube plan) and after each batch for the
+    candidate voxels found so far."""
     method: str = "surfacenet"
     """surfacenet, or photo-consistency (the classical baseline, for comparisons)."""
     devices: list[str] | None = None
@@ -65,6 +73,9 @@ class RunOptions:
     shard: tuple[int, int] = (0, 1)
     """(i, n): run only every n-th batch of cubes, starting at batch i; `shards.merge_caches`
     joins the n partial caches into exactly the single run's cache."""
+    spool_dir: str | None = None
+    """Folder of the candidate spool's (unlinked) temporary files; None: the folder of the
+    job's cache if it exists, else the system's temporary folder."""
 
 
 @dataclass
@@ -85,13 +96,27 @@ def _available_memory() -> float:
     return 8e9
 
 
+#: Bytes each cube the network will see keeps until the end of a run: its origin, pairs and
+#: weights in the plan and the cache, the pair planner's per-cube outputs, and slack.
+PLAN_BYTES_PER_CUBE = 256
+
+#: The candidates' peak, as a multiple of their spooled bytes: the cache built from the
+#: spool, and the surface extraction's working set on top of it.
+CANDIDATE_PEAK_FACTOR = 2.0
+
+
 def estimate_memory(num_cubes: int, s: int, nv: int, image_bytes: float) -> float:
-    """Worst-case bytes of a run: the decoded images, the network's working set, and the
-    cache if every cube seen by two views held a surface a few voxels thick."""
-    per_candidate = 12 + 4 + 1 + 2 * nv + 8 * nv + 3
-    candidates = num_cubes * s * s * 4
+    """Bytes a run needs whatever the surface: the decoded images, the network's working
+    set and the per-cube plan of the num_cubes cubes seen by a view pair. The candidate
+    voxels come on top, in proportion to the surface; `reconstruct` checks them as they
+    are spooled (`candidate_memory`)."""
     network = 2e9 if s >= 64 else 1e9
-    return image_bytes + network + candidates * per_candidate * 2
+    return image_bytes + network + num_cubes * (PLAN_BYTES_PER_CUBE + 8 * nv)
+
+
+def candidate_memory(spooled_bytes: float) -> float:
+    """Peak bytes of the candidate voxels once the spool is read back and extracted."""
+    return CANDIDATE_PEAK_FACTOR * spooled_bytes
 
 
 def _load_views(job: Job, progress=None):
@@ -119,18 +144,21 @@ def plan_cubes(job: Job, rule: PairRule):
     sizes = np.array([[c.width, c.height] for c in job.cameras], float)
     cam_centers = np.stack([c.center for c in job.cameras])
     nv = job.params.nv
-    pts = cube_test_points(origins, grid.origin, grid.voxel_size, s)
-    cov_all = np.zeros((len(origins), len(job.cameras)))
-    pairs_all = np.full((len(origins), nv, 2), -1, np.int16)
-    weights_all = np.zeros((len(origins), nv), np.float32)
+    # Chunked: only the seen cubes' pairs and each view's best coverage outlive a chunk.
+    best_cov = np.zeros(len(job.cameras))
+    kept = []
     chunk = 2048
     for a in range(0, len(origins), chunk):
-        sl = slice(a, a + chunk)
-        cov = view_coverage(pts[sl], K, R, t, sizes)
-        ang = pair_angles(pts[sl, -1], cam_centers)
-        cov_all[sl] = cov
-        pairs_all[sl], weights_all[sl], _ = select_pairs(cov, ang, nv, rule)
-    blind = [c.name for v, c in enumerate(job.cameras) if cov_all[:, v].max() == 0]
+        o = origins[a : a + chunk]
+        pts = cube_test_points(o, grid.origin, grid.voxel_size, s)
+        cov = view_coverage(pts, K, R, t, sizes)
+        ang = pair_angles(pts[:, -1], cam_centers)
+        np.maximum(best_cov, cov.max(0), out=best_cov)
+        p, w, _ = select_pairs(cov, ang, nv, rule)
+        seen = w.sum(1) > 0
+        kept.append((o[seen], p[seen], w[seen]))
+    n_seen = sum(len(k[0]) for k in kept)
+    blind = [c.name for v, c in enumerate(job.cameras) if best_cov[v] == 0]
     if len(blind) == len(job.cameras):
         raise InputError("no camera sees the volume: check the box and the cameras")
     if blind:
@@ -140,11 +168,11 @@ def plan_cubes(job: Job, rule: PairRule):
                 "" if len(blind) > 1 else "es", "them" if len(blind) > 1 else "it"
             )
         )
-    seen = weights_all.sum(1) > 0
-    if not seen.any():
+    if not n_seen:
         raise InputError("no two cameras see a common part of the volume (fewer than two usable views)")
-    counts = {"cubes_in_volume": int(len(origins)), "cubes_unseen": int((~seen).sum())}
-    return grid, origins[seen], pairs_all[seen], weights_all[seen], counts
+    counts = {"cubes_in_volume": int(len(origins)), "cubes_unseen": int(len(origins) - n_seen)}
+    o, p, w = (np.concatenate(x) for x in zip(*kept))
+    return grid, o, p, w, counts
 
 
 def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
@@ -177,8 +205,9 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     budget = options.memory_budget or 0.5 * _available_memory()
     if need > budget:
         raise ResourceError(
-            f"the job could need about {need / 1e9:.1f} GB ({len(origins):,} cubes of {s}³ voxels seen by two views), "
-            f"more than the {budget / 1e9:.1f} GB available: use a larger voxel size or a smaller volume"
+            f"the job needs about {need / 1e9:.1f} GB before any surface is found (the images, the network and "
+            f"the plan of {len(origins):,} cubes of {s}³ voxels seen by two views), more than the "
+            f"{budget / 1e9:.1f} GB available: use a larger voxel size or a smaller volume"
         )
     lap("select", t0)
     log(f"{counts['cubes_in_volume']} cubes in the volume, {len(origins)} seen by a view pair")
@@ -221,7 +250,6 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         raise Cancelled("cancelled")
 
     margin = cube_margin(s)
-    chunks = {k: [] for k in ("coords", "cube", "core", "probs", "rays", "colors")}
     n_cubes = len(origins)
     step = options.cubes_per_batch
     shard_i, shard_n = options.shard
@@ -231,36 +259,47 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     # run (batch composition can change low-order bits of bf16 results).
     batches = [np.arange(a, min(a + step, n_cubes)) for a in range(0, n_cubes, step)]
     mine = [bi for bi in range(len(batches)) if bi % shard_n == shard_i]
+    n_mine = int(sum(len(batches[bi]) for bi in mine))
     cube_done = np.zeros(n_cubes, bool)
-    progress("network", 0, int(sum(len(batches[bi]) for bi in mine)))
+    progress("network", 0, n_mine)
 
     def run_batch(j, bi):
         model_j, rt_j, views_j = workers[j % len(workers)]
         b_idx = batches[bi]
         return process_batch(model_j, rt_j, views_j, grid, origins[b_idx], pairs[b_idx], weights[b_idx], s, options, timings)
 
-    for bi, results in _map_in_order(run_batch, mine, len(workers), cancel):
-        b_idx = batches[bi]
-        cube_done[b_idx] = True
-        for c, cand in zip(b_idx, results):
-            if cand is None:
-                continue
-            local, probs, colors = cand
-            coords = (origins[c] + local).astype(np.int32)
-            chunks["coords"].append(coords)
-            chunks["cube"].append(np.full(len(local), c, np.int32))
-            chunks["core"].append(core_mask(origins[c], s, grid.shape)[tuple(local.T)])
-            chunks["probs"].append(probs)
-            chunks["rays"].append(candidate_rays(job.cameras, grid.centers(coords), pairs[c]))
-            chunks["colors"].append(colors)
-        progress("network", int(cube_done.sum()), int(sum(len(batches[bi]) for bi in mine)))
+    # Candidates go to disk batch by batch (candidate_spool.py): memory follows the surface
+    # found so far, and the running check stops a run whose surface outgrows the budget.
+    with CandidateSpool(nv, _spool_folder(job, options)) as spool:
+        for bi, results in _map_in_order(run_batch, mine, len(workers), cancel):
+            b_idx = batches[bi]
+            cube_done[b_idx] = True
+            for c, cand in zip(b_idx, results):
+                if cand is None:
+                    continue
+                local, probs, colors = cand
+                coords = (origins[c] + local).astype(np.int32)
+                spool.append(
+                    coords=coords,
+                    cube=np.full(len(local), c, np.int32),
+                    core=core_mask(origins[c], s, grid.shape)[tuple(local.T)],
+                    probs=probs,
+                    rays=candidate_rays(job.cameras, grid.centers(coords), pairs[c]),
+                    colors=colors,
+                )
+            done = int(cube_done.sum())
+            if need + candidate_memory(spool.nbytes) > budget:
+                raise ResourceError(
+                    f"the surface is larger than memory allows: after {done:,} of {n_mine:,} cubes its "
+                    f"{spool.rows:,} candidate voxels would already need about "
+                    f"{(need + candidate_memory(spool.nbytes)) / 1e9:.1f} GB with the rest of the run, more than the "
+                    f"{budget / 1e9:.1f} GB available: use a larger voxel size or a smaller box around the object"
+                )
+            progress("network", done, n_mine)
+        del workers  # the models and images are no longer needed: free them before the cache
 
-    t0 = time.perf_counter()
-    P = nv
-
-    def cat(key, shape, dtype):
-        return np.concatenate(chunks[key]) if chunks[key] else np.zeros(shape, dtype)
-
+        t0 = time.perf_counter()
+        rows, spooled = spool.read(), spool.nbytes
     cache = ResultCache(
         version=1,
         voxel_size=float(grid.voxel_size),
@@ -272,15 +311,16 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         cube_origins=origins.astype(np.int32),
         cube_pairs=pairs.astype(np.int16),
         cube_pair_weights=weights.astype(np.float32),
-        voxel_coords=cat("coords", (0, 3), np.int32),
-        voxel_cube=cat("cube", (0,), np.int32),
-        voxel_core=cat("core", (0,), bool),
-        voxel_pair_probs=cat("probs", (0, P), np.float16),
-        voxel_rays=cat("rays", (0, 2 * P), np.int32),
-        voxel_colors=cat("colors", (0, 3), np.uint8),
+        voxel_coords=rows["coords"],
+        voxel_cube=rows["cube"],
+        voxel_core=rows["core"],
+        voxel_pair_probs=rows["probs"],
+        voxel_rays=rows["rays"],
+        voxel_colors=rows["colors"],
         camera_names=np.array(names),
         cube_done=cube_done,
     )
+    del rows
     surface = extract_surface(cache, job.params)
     lap("extract", t0)
 
@@ -292,6 +332,8 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         "shard": [shard_i, shard_n],
         "view_pairs": int((weights > 0).sum()),
         "candidate_voxels": int(len(cache.voxel_coords)),
+        "memory_bytes": {"budget": int(budget), "fixed": int(need), "candidates_spooled": int(spooled),
+                         "candidates_peak": int(candidate_memory(spooled))},
         "points": int(len(surface.points)),
         "views": len(job.cameras),
         "grid_shape": grid.shape.tolist(),
@@ -308,6 +350,18 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     }
     report["seconds"]["total"] = round(time.perf_counter() - t_start, 3)
     return Reconstruction(cache=cache, surface=surface, report=report)
+
+
+def _spool_folder(job: Job, options: RunOptions) -> str | None:
+    """Where the candidate spool goes: RunOptions.spool_dir, else the folder of the job's
+    cache (the disk the user chose for the outputs), else the system's temporary folder."""
+    if options.spool_dir:
+        return options.spool_dir
+    try:
+        folder = os.path.dirname(os.path.abspath(job.output_path("cache")))
+    except (KeyError, TypeError):
+        return None
+    return folder if os.path.isdir(folder) and os.access(folder, os.W_OK) else None
 
 
 def _local_devices(device: str) -> list[str]:
