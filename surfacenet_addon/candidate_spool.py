@@ -3,9 +3,10 @@ holds in memory what one batch makes, not what the whole volume makes.
 
 One anonymous temporary file per column of the result cache (coords, cube, core, probs,
 rays, colors), appended to batch after batch in the order the cache's rows will have. The
-files are unlinked as soon as they exist (`tempfile.TemporaryFile`): nothing appears in the
-folder, nothing of the user's is ever touched, and the disk space comes back when the spool
-is closed, when the process ends, and even when it is killed. Once the network is done,
+files are `tempfile.TemporaryFile`s: on POSIX unlinked as soon as they exist, so nothing
+appears in the folder and the disk space comes back when the spool is closed, when the
+process ends, and even when it is killed (on Windows they are visible while open and
+deleted on close). Nothing of the user's is ever touched. Once the network is done,
 `read` allocates each column once, now that the row count is known, and fills it from disk.
 
 numpy only.

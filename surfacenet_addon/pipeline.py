@@ -100,6 +100,10 @@ def _available_memory() -> float:
 #: weights in the plan and the cache, the pair planner's per-cube outputs, and slack.
 PLAN_BYTES_PER_CUBE = 256
 
+#: Cubes planned at a time in plan_cubes: its (chunk, 65, 3) test points and (chunk, V, V)
+#: angles are all that grows with the volume, and only for one chunk.
+PLAN_CHUNK = 2048
+
 #: The candidates' peak, as a multiple of their spooled bytes: the cache built from the
 #: spool, and the surface extraction's working set on top of it.
 CANDIDATE_PEAK_FACTOR = 2.0
@@ -147,9 +151,8 @@ def plan_cubes(job: Job, rule: PairRule):
     # Chunked: only the seen cubes' pairs and each view's best coverage outlive a chunk.
     best_cov = np.zeros(len(job.cameras))
     kept = []
-    chunk = 2048
-    for a in range(0, len(origins), chunk):
-        o = origins[a : a + chunk]
+    for a in range(0, len(origins), PLAN_CHUNK):
+        o = origins[a : a + PLAN_CHUNK]
         pts = cube_test_points(o, grid.origin, grid.voxel_size, s)
         cov = view_coverage(pts, K, R, t, sizes)
         ang = pair_angles(pts[:, -1], cam_centers)

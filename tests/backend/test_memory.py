@@ -230,3 +230,15 @@ def test_a_large_empty_volume_is_not_refused_up_front():
     per_cube = (pipeline.estimate_memory(100_000, 32, 5, img) - pipeline.estimate_memory(0, 32, 5, img)) / 100_000
     assert per_cube < 1000
     assert pipeline.estimate_memory(100_000, 32, 5, img) < 2e9 + img
+
+
+def test_plan_cubes_gives_the_same_plan_in_any_chunks(scene, monkeypatch):
+    root, job = scene
+    from surfacenet_addon.view_pairs import PairRule
+
+    whole = pipeline.plan_cubes(job, PairRule())
+    monkeypatch.setattr(pipeline, "PLAN_CHUNK", 3)
+    chunked = pipeline.plan_cubes(job, PairRule())
+    assert whole[4] == chunked[4] and whole[4]["cubes_in_volume"] > 3
+    for a, b in zip(whole[1:4], chunked[1:4]):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
