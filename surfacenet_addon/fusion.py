@@ -36,14 +36,20 @@ def fuse(pair_probs: np.ndarray, weights: np.ndarray, nv: int, voxel_cube: np.nd
     total = w.sum(axis=1)
     # Normalise once per weight row (per cube when voxel_cube is given: C rows, not M).
     norm = np.divide(w, total[:, None], out=np.zeros_like(w), where=total[:, None] > 0)
-    if voxel_cube is not None:
-        norm = norm[np.asarray(voxel_cube)]
-    elif w.shape[0] != M:
+    if voxel_cube is None and w.shape[0] != M:
         raise ValueError(f"weights has {w.shape[0]} rows for {M} voxels; pass voxel_cube for per-cube weights")
+    if voxel_cube is not None:
+        voxel_cube = np.asarray(voxel_cube)
     out = np.zeros(M, dtype=np.float32)
+    term = np.empty(M, dtype=np.float32)
     for j in range(k):  # k ≤ P is small; each step is a vector operation over M voxels
-        col = pair_probs[:, j].astype(np.float32)
-        wj = norm[:, j]
-        out += np.where(wj > 0, col * wj, np.float32(0))
+        wj, on = norm[:, j], norm[:, j] > 0
+        if voxel_cube is not None:  # per-cube weights: look the column up per voxel
+            wj = wj[voxel_cube]
+        term[:] = pair_probs[:, j]
+        term *= wj
+        if not on.all():  # a slot of weight 0 adds nothing, whatever (NaN) it holds
+            term[~(on if voxel_cube is None else on[voxel_cube])] = 0
+        out += term
     np.clip(out, 0.0, 1.0, out=out)
     return out

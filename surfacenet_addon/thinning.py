@@ -23,7 +23,8 @@ Decisions this module fixes (the paper leaves them open):
 
 Everything is vectorised, with no Python loop over cubes or voxels: the rows of each ray
 column are sorted into rays once per cache (ray_groups); each N_v then takes a segmented
-maximum per column (pooled_votes, at most 2·N_v columns).
+maximum per column (pooled_votes, at most 2·N_v columns) over the rays of two or more
+rows (a row alone on its ray wins it: those votes are counted once, in ray_groups).
 
 numpy only: Blender's Python imports this module too.
 """
@@ -61,17 +62,38 @@ class RayGroups:
 
     For ray column j (view cube_pairs[c, j // 2, j % 2]), the rows that take part in
     pooling are those whose cube holds that view first at column j and whose pixel there is
-    not −1. They are sorted by (cube, pixel), rows ascending within a ray, so each ray is
-    one contiguous segment. (Whether column j holds a cube's view first does not depend on
-    N_v: only earlier columns count.)
+    not −1. A row alone on its ray wins it whatever the probabilities, so those are only
+    counted (single_votes); the rays of two or more rows are sorted by (cube, pixel), rows
+    ascending within a ray, so each is one contiguous segment. (Whether column j holds a
+    cube's view first does not depend on N_v: only earlier columns count.)
     """
 
     rows: list
-    """Per column: (E_j,) rows, segment after segment."""
+    """Per column: (E_j,) rows of the rays with at least two rows, segment after segment."""
     starts: list
-    """Per column: (G_j,) offset of each ray's segment in rows[j]."""
+    """Per column: (G_j,) offset of each such ray's segment in rows[j]."""
     cube_pairs: np.ndarray
     """(C, P, 2) the view pairs the groups were built from."""
+    single_votes: np.ndarray
+    """(P, M) uint8 (for 2P < 256): [k − 1, x] the number of columns j < 2k in which row x is alone on its ray."""
+
+
+#: Entries per block of pooled_votes.
+VOTE_BLOCK = 1 << 14
+#: Rows per block of ray_groups (whole cubes): a block's arrays stay in the CPU caches.
+BLOCK_ROWS = 1 << 16
+
+
+def _cube_blocks(voxel_cube: np.ndarray, block_rows: int) -> np.ndarray:
+    """Row offsets [0, ..., M] that cut the rows into blocks of whole cubes of about
+    block_rows rows when each cube's rows are contiguous and in cube order (as in every
+    cache the pipeline writes); otherwise one block of all rows."""
+    M = voxel_cube.shape[0]
+    if M <= block_rows or not np.all(voxel_cube[1:] >= voxel_cube[:-1]):
+        return np.array([0, M])
+    cube_starts = np.flatnonzero(voxel_cube[1:] != voxel_cube[:-1]) + 1
+    pos = np.searchsorted(cube_starts, np.arange(block_rows, M, block_rows))  # first cube at or after each target
+    return np.unique(np.concatenate([[0], cube_starts[pos[pos < len(cube_starts)]], [M]]))
 
 
 def ray_groups(
@@ -80,6 +102,7 @@ def ray_groups(
     cube_pairs: np.ndarray,
     *,
     _force_stable: bool = False,
+    _block_rows: int = BLOCK_ROWS,
 ) -> RayGroups:
     """Group the rows of every ray column by (cube, pixel); see RayGroups.
 
@@ -94,27 +117,64 @@ def ray_groups(
     M = voxel_cube.shape[0]
     first, _ = cube_views(cube_pairs, P)
     idx = np.int32 if M < 2**31 else np.int64
-    row_bits = max(M - 1, 1).bit_length()
-    out = RayGroups([], [], cube_pairs)
-    first_rows = first[voxel_cube] if M else np.zeros((0, 2 * P), dtype=bool)
-    for j in range(2 * P):
-        rows = np.flatnonzero(first_rows[:, j] & (voxel_rays[:, j] >= 0))
-        if rows.size == 0:
-            out.rows.append(np.zeros(0, idx))
-            out.starts.append(np.zeros(0, idx))
+    rows_parts = [[] for _ in range(2 * P)]
+    starts_parts = [[] for _ in range(2 * P)]
+    count_dtype = np.uint8 if 2 * P < 256 else np.int32
+    alone_count = np.zeros((2 * P, M), dtype=count_dtype)
+    blocks = _cube_blocks(voxel_cube, _block_rows)
+    for a, b in zip(blocks[:-1].tolist(), blocks[1:].tolist()):
+        if a == b:
             continue
-        ray = voxel_rays[rows, j].astype(np.int64)
-        key = voxel_cube[rows] * (int(ray.max()) + 1) + ray
-        if not _force_stable and int(key.max()) < (1 << (63 - row_bits)):
-            order = np.argsort((key << row_bits) | rows)  # unique keys: rows stay ascending per ray
-        else:
-            order = np.argsort(key, kind="stable")
-        rows, key = rows[order], key[order]
-        head = np.ones(rows.size, dtype=bool)
-        head[1:] = key[1:] != key[:-1]
-        starts = np.flatnonzero(head)
-        out.rows.append(rows.astype(idx))
-        out.starts.append(starts.astype(idx))
+        # Rays never cross a block: a block holds all rows of its cubes. The key of a row in
+        # column j is (cube, pixel) = cube · n_pixels + pixel, the same n_pixels for all j.
+        cube = voxel_cube[a:b] - voxel_cube[a:b].min()
+        first_rows = first[voxel_cube[a:b]]
+        n_pixels = int(voxel_rays[a:b].max()) + 1
+        row_bits = max(b - a - 1, 1).bit_length()
+        packable = not _force_stable and (int(cube.max()) + 1) * n_pixels < (1 << (63 - row_bits))
+        if packable:
+            # One sort of (key, row) packed in an int64: keys are unique, so rows stay
+            # ascending per ray; rows left out sort last under the int64 maximum.
+            base = (cube * n_pixels) << row_bits
+            base |= np.arange(b - a, dtype=np.int64)
+        for j in range(2 * P):
+            ray = voxel_rays[a:b, j]
+            take = first_rows[:, j] & (ray >= 0)
+            n = int(np.count_nonzero(take))
+            if n == 0:
+                continue
+            if packable:
+                packed = np.left_shift(ray, row_bits, dtype=np.int64)
+                packed += base
+                packed[~take] = np.iinfo(np.int64).max
+                packed.sort()
+                packed = packed[:n]
+                rows, key = packed & ((1 << row_bits) - 1), packed >> row_bits
+            else:
+                rows = np.flatnonzero(take)
+                key = cube[rows] * n_pixels + ray[rows]
+                order = np.argsort(key, kind="stable")
+                rows, key = rows[order], key[order]
+            head = np.ones(n, dtype=bool)  # a ray starts at each change of key
+            head[1:] = key[1:] != key[:-1]
+            alone = head.copy()
+            alone[:-1] &= head[1:]
+            alone_count[j, a:b][rows[alone]] = 1
+            shared = ~alone
+            rows_parts[j].append(rows[shared].astype(idx) + a)
+            starts_parts[j].append(np.flatnonzero(head[shared]))
+    out = RayGroups([], [], cube_pairs, np.zeros((P, M), dtype=count_dtype))
+    for j in range(2 * P):
+        sizes = [len(r) for r in rows_parts[j]]
+        offsets = np.cumsum([0] + sizes[:-1])
+        out.rows.append(np.concatenate(rows_parts[j]) if sizes else np.zeros(0, idx))
+        out.starts.append(
+            np.concatenate([st + o for st, o in zip(starts_parts[j], offsets)]).astype(idx) if sizes else np.zeros(0, idx))
+    acc = np.zeros(M, dtype=count_dtype)
+    for j in range(2 * P):
+        acc += alone_count[j]
+        if j % 2:
+            out.single_votes[j // 2] = acc
     return out
 
 
@@ -129,19 +189,27 @@ def pooled_votes(probs: np.ndarray, groups: RayGroups, nv: int) -> tuple[np.ndar
     p = np.where(p > 0, p, np.float32(0))  # NaN and −0.0 become +0.0
     bits = p.view(np.int32)  # non-negative floats order like their bit patterns
     _, n_views = cube_views(groups.cube_pairs, nv)
-    votes = np.zeros(p.shape[0], dtype=np.int32)
     k = min(int(nv), groups.cube_pairs.shape[1])
-    low = 0xFFFFFFFF
+    if k == 0:
+        return np.zeros(p.shape[0], dtype=np.int32), n_views
+    votes = groups.single_votes[k - 1].astype(np.int32)  # the rays a row has to itself
+    low = np.int64(0xFFFFFFFF)
     for j in range(2 * k):
         rows, starts = groups.rows[j], groups.starts[j]
-        if rows.size == 0:
-            continue
-        # One int64 per entry: probability bits high, inverted position low. The maximum of a
-        # ray's segment is its most probable row and, among equals, the first (lowest) row.
-        key = bits[rows].astype(np.int64) << 32
-        key |= low - np.arange(rows.size, dtype=np.int64)
-        best = np.maximum.reduceat(key, starts)
-        votes[rows[low - (best & low)]] += 1  # one winner per ray, rows distinct
+        # Blocks of whole rays, about VOTE_BLOCK entries each, so the temporaries stay in cache.
+        cuts = np.concatenate([[0], np.searchsorted(starts, np.arange(VOTE_BLOCK, rows.size, VOTE_BLOCK)), [len(starts)]])
+        ends = np.append(starts, rows.size)
+        for s0, s1 in zip(cuts[:-1].tolist(), cuts[1:].tolist()):
+            if s0 == s1:
+                continue
+            r = rows[ends[s0]:ends[s1]]
+            # One int64 per entry: probability bits high, inverted row low. The maximum of a
+            # ray's segment is its most probable row and, among equals, the lowest.
+            key = bits[r].astype(np.int64)
+            key <<= 32
+            key |= low - r
+            best = np.maximum.reduceat(key, starts[s0:s1] - ends[s0])
+            votes[low - (best & low)] += 1  # one winner per ray, rows distinct
     return votes, n_views
 
 

@@ -8,6 +8,7 @@ import pytest
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from synthetic_cache import synthetic_cache  # noqa: E402
 
+from surfacenet_addon import thinning  # noqa: E402
 from surfacenet_addon.fusion import fuse  # noqa: E402
 from surfacenet_addon.thinning import (  # noqa: E402
     cube_views,
@@ -84,6 +85,25 @@ def test_votes_match_brute_force(seed, ties):
         assert votes.max() > 0
         slow = ray_groups(cache.voxel_cube, cache.voxel_rays, pairs, _force_stable=True)
         np.testing.assert_array_equal(pooled_votes(p, slow, nv)[0], votes)
+
+
+@pytest.mark.parametrize("block_rows", [1, 5, 64])
+@pytest.mark.parametrize("vote_block", [1, 3, 1 << 14])
+def test_blocked_groups_and_votes_match_brute_force(block_rows, vote_block, monkeypatch):
+    # ray_groups cuts the rows into blocks of whole cubes and pooled_votes its rays into
+    # blocks of entries; any cut must give the votes of the brute force, shuffled rows too
+    # (their cubes are not contiguous: one block).
+    monkeypatch.setattr(thinning, "VOTE_BLOCK", vote_block)
+    cache = synthetic_cache(7, cubes=(3, 2, 1), s=6, m=1, P=3, V=5, ties=4, keep=0.8)
+    pairs = _masked_pairs(cache)
+    perm = np.random.default_rng(7).permutation(len(cache.voxel_cube))
+    for order in (np.arange(len(perm)), perm):
+        cube, rays = cache.voxel_cube[order], cache.voxel_rays[order]
+        groups = ray_groups(cube, rays, pairs, _block_rows=block_rows)
+        for nv in (1, 2, 3):
+            p = fuse(cache.voxel_pair_probs[order], cache.cube_pair_weights, nv, voxel_cube=cube)
+            want, _ = brute_votes(p, cube, rays, pairs, nv)
+            np.testing.assert_array_equal(pooled_votes(p, groups, nv)[0], want)
 
 
 @pytest.mark.parametrize("seed", [5, 6])
