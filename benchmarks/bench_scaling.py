@@ -125,12 +125,14 @@ def plot(rows: list[dict], out: str) -> None:
     for r in scale_rows:
         ax[0].annotate(f"{r['scale']:g}×", (r["cubes_in_volume"], r["wall_s"]), textcoords="offset points", xytext=(4, 4))
     ax[0].set(xlabel="cubes in the volume", ylabel="seconds", title="box of growing size")
-    ax[1].plot([r["cubes_processed"] for r in ok], [r["wall_s"] for r in ok], "o")
-    for r in ok:
+    runs = list({r["tag"]: r for r in ok}.values())  # the scale-1 run may be in both sweeps
+    ax[1].plot([r["cubes_processed"] for r in runs], [r["wall_s"] for r in runs], "o")
+    for r in runs:
         ax[1].annotate(f"{r['scale']:g}×, N_v {r['nv']}", (r["cubes_processed"], r["wall_s"]), fontsize=7,
                        textcoords="offset points", xytext=(3, 3))
     ax[1].set(xlabel="cubes processed by the network", ylabel="wall seconds", title="all runs")
     ax[2].plot([r["nv"] for r in nv_rows], [r["wall_s"] for r in nv_rows], "o-", label="process wall")
+    ax[2].plot([r["nv"] for r in nv_rows], [r["seconds"]["total"] for r in nv_rows], "s--", label="pipeline total")
     ax[2].plot([r["nv"] for r in nv_rows], [r["seconds"].get("network", 0) for r in nv_rows], "^:", label="network")
     ax[2].set(xlabel="N_v (view pairs per cube)", ylabel="seconds", title="N_v, the scene's box")
     ax[3].plot(x, [r["peak_rss_mb"] for r in scale_rows], "o-")
@@ -196,6 +198,7 @@ def main(argv=None) -> int:
     # The box sweep's run at scale 1 is also the N_v sweep's point at N_v = --nv.
     if 1.0 in scales and a.nv in nvs:
         rows.append({**next(r for r in rows if r["sweep"] == "box" and r["scale"] == 1.0), "sweep": "nv"})
+        print(format_row(rows[-1]) + "  (the box run at scale 1)", flush=True)
     rows.sort(key=lambda r: (r["sweep"], r["scale"], r["nv"]))
     load1 = os.getloadavg()
     print(f"load average {load0[0]:.1f} before, {load1[0]:.1f} after", file=sys.stderr)
