@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -158,17 +159,23 @@ def main(argv=None) -> int:
     p.add_argument("--weights", default=None, help="SurfaceNet weights (default: the shipped ones)")
     p.add_argument("--json", default=None, help="write every row here")
     p.add_argument("--plot", default=None, help="draw the figures here (PNG)")
-    p.add_argument("--keep", default=None, help="keep each run's log in this folder")
+    p.add_argument("--keep", default=None, help="keep each run's log in this folder (default: a temporary one, removed)")
     p.add_argument("--quick", action="store_true", help="small scene, scales 1 and 2, N_v 1 and 3")
     a = p.parse_args(argv)
     if a.quick:
         a.views, a.size = 8, (96, 72)
         a.scales, a.nvs, a.nv = "1,2", "1,3", 3
         a.voxel_size = a.voxel_size or 0.06
+    work = tempfile.mkdtemp(prefix="bench_scaling_")
+    try:
+        return _run(a, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
+
+def _run(a, work: str) -> int:
     from surfacenet_addon.job import load_job
 
-    work = tempfile.mkdtemp(prefix="bench_scaling_")
     scene = a.scene
     if scene is None:
         from surfacenet_addon.synthetic_scene import HELD_OUT_SEED_BASE, write_scene
@@ -204,7 +211,7 @@ def main(argv=None) -> int:
     print(f"load average {load0[0]:.1f} before, {load1[0]:.1f} after", file=sys.stderr)
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"scene": scene, "views": len(job.cameras), "voxel_size": voxel, "threads": a.threads,
+            json.dump({"scene": scene, "rendered": a.scene is None, "views": len(job.cameras), "voxel_size": voxel, "threads": a.threads,
                        "quick": a.quick, "loadavg_before": load0, "loadavg_after": load1, "cpu_count": os.cpu_count(),
                        "rows": rows}, f, indent=1)
     if a.plot:
