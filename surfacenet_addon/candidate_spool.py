@@ -13,9 +13,12 @@ numpy only.
 """
 from __future__ import annotations
 
+import errno
 import tempfile
 
 import numpy as np
+
+from .errors import ResourceError
 
 #: column -> (dtype, shape of one row as a function of P, the pair slots per cube)
 COLUMNS = {
@@ -42,6 +45,8 @@ class CandidateSpool:
 
     def __init__(self, P: int, folder: str | None = None):
         self.P = int(P)
+        self.folder = folder or tempfile.gettempdir()
+        """Where the files are."""
         self.rows = 0
         """Rows appended so far."""
         self._files = {}
@@ -77,9 +82,27 @@ class CandidateSpool:
                                  f"{', '.join(map(str, shape(self.P)))})")
             m = len(a)
             arrays[key] = a
-        for key, a in arrays.items():
-            self._files[key].write(memoryview(a.reshape(-1).view(np.uint8)))
+        ends = {key: f.tell() for key, f in self._files.items()}
+        try:
+            for key, a in arrays.items():
+                self._files[key].write(memoryview(a.reshape(-1).view(np.uint8)))
+        except OSError as e:
+            self._rewind(ends)  # a failed append leaves the spool as it was
+            if e.errno in (errno.ENOSPC, errno.EDQUOT):
+                raise ResourceError(
+                    f"the disk of {self.folder} is full: the candidate voxels found so far take "
+                    f"{self.nbytes / 1e9:.2f} GB there; free some space, or use a larger voxel size or a smaller box"
+                ) from None
+            raise
         self.rows += m
+
+    def _rewind(self, ends: dict) -> None:
+        for key, f in self._files.items():
+            try:
+                f.seek(ends[key])
+                f.truncate()
+            except (OSError, AttributeError):
+                pass
 
     def read(self) -> dict:
         """All rows so far: {column: (rows, *row shape) array}, each allocated once."""

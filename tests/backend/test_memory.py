@@ -242,3 +242,35 @@ def test_plan_cubes_gives_the_same_plan_in_any_chunks(scene, monkeypatch):
     assert whole[4] == chunked[4] and whole[4]["cubes_in_volume"] > 3
     for a, b in zip(whole[1:4], chunked[1:4]):
         assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+def test_a_full_disk_is_a_resource_error(tmp_path):
+    import errno
+
+    class FullOnce:
+        """A file that is full for one write."""
+
+        def __init__(self, f):
+            self.f, self.full = f, True
+
+        def write(self, data):
+            if self.full:
+                self.full = False
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return self.f.write(data)
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+
+    first, third = _rows(3, 2, 0), _rows(4, 2, 2)
+    with CandidateSpool(2, str(tmp_path)) as spool:
+        spool.append(**first)
+        spool._files["rays"] = FullOnce(spool._files["rays"])
+        with pytest.raises(ResourceError, match="is full.*larger voxel size"):
+            spool.append(**_rows(3, 2, 1))
+        assert spool.rows == 3
+        spool.append(**third)  # the failed append left nothing behind
+        got = spool.read()
+    for key, (dtype, _) in COLUMNS.items():
+        assert np.array_equal(got[key], np.concatenate([np.asarray(first[key]).astype(dtype),
+                                                        np.asarray(third[key]).astype(dtype)])), key
