@@ -210,7 +210,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         raise ResourceError(
             f"the job needs about {need / 1e9:.1f} GB before any surface is found (the images, the network and "
             f"the plan of {len(origins):,} cubes of {s}³ voxels seen by two views), more than the "
-            f"{budget / 1e9:.1f} GB available: use a larger voxel size or a smaller volume"
+            f"{budget / 1e9:.1f} GB available: use a larger voxel size or a smaller box"
         )
     lap("select", t0)
     log(f"{counts['cubes_in_volume']} cubes in the volume, {len(origins)} seen by a view pair")
