@@ -225,7 +225,8 @@ def test_budget_checks_up_front_and_while_the_candidates_come(scene, tmp_path):
 
 def test_a_large_empty_volume_is_not_refused_up_front():
     """The up-front figure grows with the cubes by a few hundred bytes each, not by the
-    worst-case surface they might hold (the old estimate: ~30 MB per cube at N_v = 5)."""
+    worst-case surface they might hold (the old estimate: 0.57 MB per cube at N_v = 5, so
+    that a 10 GB budget refused any box of more than ~15,000 cubes seen by a pair)."""
     img = 50 * 1600 * 1200 * 3 * 4
     per_cube = (pipeline.estimate_memory(100_000, 32, 5, img) - pipeline.estimate_memory(0, 32, 5, img)) / 100_000
     assert per_cube < 1000
