@@ -9,6 +9,9 @@ json`), at τ = 0.7, γ = 0.8, N_v = 5, s = 32 with
     trained             the given weights (default: the shipped ones),
     untrained           a randomly initialised network of the same width (seed 0),
     photo-consistency   the classical baseline (`--method photo-consistency`),
+and on request (--methods) the trained weights with other view-pair settings (issue 4):
+    trained-mean        learned pairs, plain mean instead of the learned fusion weights,
+    trained-geometric   the geometric pair rule, plain mean, no early rejection,
 evaluates each PLY against reference.npy the way DTU does (surfacenet_addon.evaluation: both
 clouds thinned to half a voxel, outliers over 50 voxels left out) plus an F-score at one
 voxel, prints one table and writes OUT/summary.json (and OUT/table.txt). The two baselines
@@ -49,6 +52,11 @@ DEFAULT_OUT = os.path.join(ROOT, "runs", "validate")
 DEFAULT_NERF = os.path.join(ROOT, "..", "shared", "data", "nerf_synthetic_lego")
 
 METHODS = ("trained", "untrained", "photo-consistency")
+#: Trained runs with other view-pair settings: extra reconstruct flags per method.
+VARIANTS = {
+    "trained-mean": ["--fusion", "mean"],
+    "trained-geometric": ["--pairs", "geometric", "--fusion", "mean", "--no-rejection"],
+}
 #: Methods that also get a row at their best τ × γ (tuned on their own cache, per scene).
 BASELINES = ("untrained", "photo-consistency")
 TUNED_NOTE = ("* the baseline at its best τ × γ per scene (by F@1vox, re-thresholding its own result cache): "
@@ -59,6 +67,7 @@ TARGETS = {"accuracy_median_vox": 0.5, "completeness_median_vox": 0.5,
 TAUS = (0.5, 0.7, 0.9)
 GAMMAS = (0.0, 0.5, 0.8, 1.0)
 BETAS = (0.0, 3.0, 6.0, 9.0)
+NVS = (1, 3, 5)
 BASE = {"tau": 0.7, "gamma": 0.8, "nv": 5, "cube_size": 32}
 #: Columns of every table: (key in a result row, header, format).
 COLUMNS = (
@@ -102,9 +111,10 @@ def reconstruct_command(dataset: str, out_ply: str, method: str = "trained", wei
         cmd += ["--beta", repr(float(beta))]
     if method == "photo-consistency":
         cmd += ["--method", "photo-consistency"]
-    elif method in ("trained", "untrained"):
+    elif method in ("trained", "untrained") or method in VARIANTS:
         if weights:
             cmd += ["--weights", weights]
+        cmd += VARIANTS.get(method, [])
     else:
         raise ValueError(f"unknown method {method!r}")
     if threads:
@@ -251,10 +261,13 @@ def format_targets(checks: dict) -> str:
 # --------------------------------------------------------------------------- the ablation
 
 
-def ablation_settings() -> list[dict]:
-    """The paper's post-processing ablation: τ × γ at constant threshold, then β at γ = 0.8."""
+def ablation_settings(nv_max: int = BASE["nv"]) -> list[dict]:
+    """The paper's post-processing ablation: τ × γ at constant threshold, then β at γ = 0.8,
+    then N_v ≤ nv_max (the run's N_v: a cache holds that many pairs) at τ = 0.7, γ = 0.8."""
     out = [{"tau": t, "gamma": g, "beta": None} for t in TAUS for g in GAMMAS]
     out += [{"tau": 0.7, "gamma": 0.8, "beta": b} for b in BETAS]
+    # N_v (paper Fig. 7) at the defaults: fewer of the run's pairs, re-fused from the cache
+    out += [{"tau": 0.7, "gamma": 0.8, "beta": None, "nv": n} for n in NVS if n <= nv_max]
     return out
 
 
@@ -269,6 +282,8 @@ def best_setting(rows: list[dict], key: str = "fscore_1vox") -> dict:
 
 
 def setting_label(s: dict) -> str:
+    if s.get("nv") is not None:
+        return f"N_v={s['nv']} τ={s['tau']:g} γ={s['gamma']:g}"
     if s.get("beta") is not None:
         return f"adaptive β={s['beta']:g} γ={s['gamma']:g}"
     return f"τ={s['tau']:g} γ={s['gamma']:g}"
@@ -284,7 +299,7 @@ def ablate_cache(cache_path: str, ref: Reference, settings: list[dict], nv: int 
     rows = []
     for s in settings:
         t0 = time.perf_counter()
-        surf = ex.extract(Params(tau=s["tau"], gamma=s["gamma"], beta=s["beta"], nv=nv))
+        surf = ex.extract(Params(tau=s["tau"], gamma=s["gamma"], beta=s["beta"], nv=s.get("nv") or nv))
         secs = time.perf_counter() - t0
         m = measure(surf.points, ref)
         m["seconds"] = secs
@@ -440,7 +455,7 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
             for method in methods:
                 ply = os.path.join(out, name, f"{method}.ply")
                 os.makedirs(os.path.dirname(ply), exist_ok=True)
-                w = w_untrained if method == "untrained" else weights
+                w = w_untrained if method == "untrained" else weights  # variants: the trained weights
                 rep = run_reconstruction(reconstruct_command(scene, ply, method, w, threads=threads, device=device), ply, log)
                 m = {} if "error" in rep else measure(read_ply(ply)[0], ref)
                 row = row_of(m, rep)
@@ -538,14 +553,14 @@ def main(argv=None) -> int:
     p.add_argument("--nerf-views", type=int, default=30, help="views the lego is reconstructed from")
     p.add_argument("--nerf-grid", type=int, default=160,
                    help="voxels along the lego's longest side (160: a voxel spans ~4 px at 800×800)")
-    p.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {','.join(METHODS)}")
+    p.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated, of {','.join(METHODS + tuple(VARIANTS))}")
     p.add_argument("--no-tune", action="store_true",
                    help="leave out the baselines' rows at their best τ × γ (re-thresholded from their caches)")
     p.add_argument("--threads", type=int, default=None, help="torch threads per run (default: all cores)")
     p.add_argument("--device", default="auto")
     a = p.parse_args(argv)
     methods = tuple(m.strip() for m in a.methods.split(",") if m.strip())
-    bad = [m for m in methods if m not in METHODS]
+    bad = [m for m in methods if m not in METHODS and m not in VARIANTS]
     if bad:
         p.error(f"unknown method(s) {', '.join(bad)}")
     if a.weights is None and any(m != "photo-consistency" for m in methods):

@@ -89,10 +89,13 @@ def test_row_of_takes_the_pipeline_time_and_errors():
 
 def test_ablation_settings_cover_the_paper_grid():
     s = V.ablation_settings()
-    grid = [(x["tau"], x["gamma"]) for x in s if x["beta"] is None]
+    grid = [(x["tau"], x["gamma"]) for x in s if x["beta"] is None and "nv" not in x]
     assert sorted(grid) == sorted((t, g) for t in (0.5, 0.7, 0.9) for g in (0.0, 0.5, 0.8, 1.0))
     assert [x["beta"] for x in s if x["beta"] is not None] == [0.0, 3.0, 6.0, 9.0]
+    assert [x["nv"] for x in s if "nv" in x] == [1, 3, 5]
+    assert [x["nv"] for x in V.ablation_settings(nv_max=3) if "nv" in x] == [1, 3]
     assert V.setting_label({"tau": 0.7, "gamma": 0.8, "beta": None}) == "τ=0.7 γ=0.8"
+    assert V.setting_label({"tau": 0.7, "gamma": 0.8, "beta": None, "nv": 3}) == "N_v=3 τ=0.7 γ=0.8"
     assert V.setting_label({"tau": 0.7, "gamma": 0.8, "beta": 6.0}).startswith("adaptive β=6")
 
 
@@ -186,14 +189,17 @@ def test_ablate_cache_rethresholds_without_the_network(tmp_path):
     save_cache(cache, path)
     truth = extract_surface(cache, Params(tau=0.5, gamma=0.0, nv=3)).points
     ref = V.Reference(truth, cache.voxel_size)
-    settings = V.ablation_settings()
+    settings = V.ablation_settings(nv_max=3)
     rows = V.ablate_cache(path, ref, settings, nv=3)
     assert len(rows) == len(settings)
-    by = {(r["tau"], r["gamma"], r["beta"]): r for r in rows}
+    by = {(r["tau"], r["gamma"], r["beta"]): r for r in rows if "nv" not in r}
     assert by[(0.5, 0.0, None)]["fscore_1vox"] == pytest.approx(1.0)
     # a higher τ keeps fewer points; every row is measured
     assert by[(0.9, 0.0, None)]["points"] <= by[(0.7, 0.0, None)]["points"] <= by[(0.5, 0.0, None)]["points"]
     assert all("accuracy_mean_vox" in r and r["seconds"] >= 0 for r in rows)
+    # fewer pairs re-fused from the same cache: N_v = 3 is the run itself
+    nv_rows = {r["nv"]: r for r in rows if r.get("nv")}
+    assert sorted(nv_rows) == [1, 3] and nv_rows[3]["points"] == by[(0.7, 0.8, None)]["points"]
 
 
 # --------------------------------------------------------------------------- silhouettes
