@@ -57,21 +57,24 @@ def process_batch(model, runtime, views, grid, origins, pairs, weights, s, optio
     fused_k = (probs * w).cumsum(1) / cum_w.clamp_min(1e-9)  # slot k: fused over the first k + 1 pairs
     fused_k = torch.where(cum_w > 0, fused_k, torch.zeros(()))
     candidate = fused_k.amax(1) >= CANDIDATE_FLOOR  # (B, s, s, s)
-    raw = raw.cpu()
-    valid = valid.cpu()
+    raw = raw.cpu().view(len(keys), 3, -1)
+    valid = valid.cpu().view(len(keys), -1)
+    candidate = candidate.view(B, -1)
+    probs = probs.view(B, P, -1)
+    channels = torch.arange(3)[None, :, None]
     out = []
     for b in range(B):
-        idx = torch.nonzero(candidate[b])  # (m, 3)
-        if len(idx) == 0:
+        lin = torch.nonzero(candidate[b]).squeeze(1)  # (m,) ascending: the order of nonzero on (s, s, s)
+        if len(lin) == 0:
             out.append(None)
             continue
-        i, j, k = idx.T
-        rows = [samples[key] for key in keys if key[0] == b]
-        col = raw[rows][:, :, i, j, k]  # (views, 3, m)
-        ok = valid[rows][:, i, j, k].unsqueeze(1).float()  # (views, 1, m)
+        idx = torch.stack([lin // (s * s), lin // s % s, lin % s], 1)  # (m, 3)
+        rows = torch.tensor([samples[key] for key in keys if key[0] == b])
+        col = raw[rows[:, None, None], channels, lin]  # (views, 3, m)
+        ok = valid[rows[:, None], lin].unsqueeze(1).float()  # (views, 1, m)
         mean = (col * ok).sum(0) / ok.sum(0).clamp_min(1)  # (3, m)
         colors = (mean.T * 255 + 0.5).clamp(0, 255).to(torch.uint8).numpy()
-        out.append((idx.numpy(), probs[b][:, i, j, k].T.to(torch.float16).numpy(), colors))
+        out.append((idx.numpy(), probs[b][:, lin].T.to(torch.float16).numpy(), colors))
     timings["gather"] = timings.get("gather", 0.0) + time.perf_counter() - t0
     return out
 
