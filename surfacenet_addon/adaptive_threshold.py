@@ -135,44 +135,47 @@ def overlap_pairs(
         return Overlaps(empty, empty, empty, empty, colour)
     nbr = face_neighbours(o, stride)
 
-    # Lookup (voxel, cube) -> row through one sorted int64 key.
+    # Lookup (voxel, cube) -> row through one sorted int64 key ((voxel, cube) is unique).
     lo = coords.min(axis=0)
     dims = coords.max(axis=0) - lo + 1
     c0 = coords - lo
     vlin = (c0[:, 0] * dims[1] + c0[:, 1]) * dims[2] + c0[:, 2]
     keys = vlin * C + cube
-    order = np.argsort(keys)
-    sorted_keys = keys[order]
+    row_bits = max(M - 1, 1).bit_length()
+    if int(keys.max()) < (1 << (63 - row_bits)):
+        packed = np.sort((keys << row_bits) | np.arange(M, dtype=np.int64))  # a sort of values, no argsort
+        order, sorted_keys = packed & ((1 << row_bits) - 1), packed >> row_bits
+    else:
+        order = np.argsort(keys)
+        sorted_keys = keys[order]
 
     def row_of(rows, other_cube):
         q = vlin[rows] * C + other_cube
         pos = np.minimum(np.searchsorted(sorted_keys, q), M - 1)
         return np.where(sorted_keys[pos] == q, order[pos], -1)
 
-    def inside(rows, other_cube, axis):
-        # Face neighbours share their origin on the other two axes, and a row lies inside
-        # its own cube, so only `axis` can take it out of the neighbour.
-        rel = coords[rows, axis] - o[other_cube, axis]
-        return (rel >= 0) & (rel < cube_size)
-
+    # Face neighbours share their origin on the other two axes and a row lies inside its own
+    # cube, so a row lies in its +axis neighbour (origin + stride) iff its offset in its cube
+    # along axis is ≥ stride, and in its −axis neighbour iff that offset is < s − stride.
+    local = coords - o[cube]
     lows, highs, low_rows, high_rows = [], [], [], []
     for axis in range(3):
         # Rows of the lower cube inside its +axis neighbour, with that neighbour's row if any.
-        up = nbr[cube, 2 * axis]
-        rows = np.flatnonzero(up >= 0)
-        rows = rows[inside(rows, up[rows], axis)]
-        partner = row_of(rows, up[rows])
+        rows = np.flatnonzero(local[:, axis] >= stride)
+        up = nbr[cube[rows], 2 * axis]
+        rows, up = rows[up >= 0], up[up >= 0]
+        partner = row_of(rows, up)
         lows.append(cube[rows])
-        highs.append(up[rows])
+        highs.append(up)
         low_rows.append(rows)
         high_rows.append(partner)
         # Rows of the upper cube inside its −axis neighbour that the lower cube did not store.
         matched = np.zeros(M, dtype=bool)
         matched[partner[partner >= 0]] = True
-        down = nbr[cube, 2 * axis + 1]
-        rows = np.flatnonzero((down >= 0) & ~matched)
-        rows = rows[inside(rows, down[rows], axis)]
-        lows.append(down[rows])
+        rows = np.flatnonzero((local[:, axis] < cube_size - stride) & ~matched)
+        down = nbr[cube[rows], 2 * axis + 1]
+        rows, down = rows[down >= 0], down[down >= 0]
+        lows.append(down)
         highs.append(cube[rows])
         low_rows.append(np.full(rows.size, -1, dtype=np.int64))
         high_rows.append(rows)
