@@ -37,7 +37,7 @@ sys.path.insert(0, ROOT)
 
 import numpy as np  # noqa: E402
 
-STAGES = ("select", "load", "cvc", "network", "gather", "extract", "write", "total")
+STAGES = ("select", "load", "cvc", "network", "gather", "rays", "extract", "write", "total")
 
 
 def scaled_box(bbox, scale: float) -> list[float]:

@@ -277,6 +277,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         for bi, results in _map_in_order(run_batch, mine, len(workers), cancel):
             b_idx = batches[bi]
             cube_done[b_idx] = True
+            t_rays = time.perf_counter()  # the candidates' rays, core flags and the spool
             for c, cand in zip(b_idx, results):
                 if cand is None:
                     continue
@@ -290,6 +291,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
                     rays=candidate_rays(job.cameras, grid.centers(coords), pairs[c]),
                     colors=colors,
                 )
+            lap("rays", t_rays)
             done = int(cube_done.sum())
             if need + candidate_memory(spool.nbytes) > budget:
                 raise ResourceError(
