@@ -283,7 +283,7 @@ def best_setting(rows: list[dict], key: str = "fscore_1vox") -> dict:
 
 def setting_label(s: dict) -> str:
     if s.get("nv") is not None:
-        return f"N_v={s['nv']} τ={s['tau']:g} γ={s['gamma']:g}"
+        return f"N_v={int(s['nv'])} τ={s['tau']:g} γ={s['gamma']:g}"
     if s.get("beta") is not None:
         return f"adaptive β={s['beta']:g} γ={s['gamma']:g}"
     return f"τ={s['tau']:g} γ={s['gamma']:g}"
