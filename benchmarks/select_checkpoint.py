@@ -24,28 +24,10 @@ sys.path.insert(0, ROOT)
 from surfacenet_addon.runtime import choose_runtime  # noqa: E402
 from surfacenet_addon.surfacenet import SurfaceNet, SurfaceNetConfig  # noqa: E402
 from surfacenet_addon.training.config import TrainConfig  # noqa: E402
-from surfacenet_addon.training.samples import SampleConfig, augmented_views, cube_inputs, make_scene, sample_cube  # noqa: E402
-from surfacenet_addon.training.train import VAL_SEED, validate  # noqa: E402
+from surfacenet_addon.training.train import VAL_SEED, validate, validation_set  # noqa: E402
 from surfacenet_addon.weights import load_weights  # noqa: E402
 
 SEED_OFFSET = 10**6
-
-
-def held_out_set(cfg: TrainConfig, n: int, per_scene: int = 4):
-    scfg = SampleConfig(**{**cfg.sample.__dict__, "n_pairs": cfg.val_pairs})
-    xs, labels, masks, i = [], [], [], 0
-    while sum(len(x) for x in xs) < n:
-        seed = VAL_SEED + SEED_OFFSET + i
-        i += 1
-        rs = make_scene(seed, scfg, "cpu")
-        gen = torch.Generator().manual_seed(seed)
-        cubes = [c for c in (sample_cube(rs, scfg, gen) for _ in range(per_scene)) if c is not None]
-        cubes = cubes[: n - sum(len(x) for x in xs)]
-        if cubes:
-            xs.append(cube_inputs(augmented_views(rs, scfg, gen), cubes, scfg, None).half())
-            labels += [c.label[None] for c in cubes]
-            masks += [c.mask[None] for c in cubes]
-    return torch.cat(xs), torch.cat(labels), torch.cat(masks)
 
 
 def load_any(path: str) -> SurfaceNet:
@@ -68,7 +50,8 @@ def main(argv=None) -> int:
     with open(a.config) as f:
         cfg = TrainConfig.from_dict(json.load(f))
     rt = choose_runtime("cpu", "auto")
-    val = held_out_set(cfg, a.cubes)
+    cfg.val_cubes = a.cubes
+    val = validation_set(cfg, "cpu", first_seed=VAL_SEED + SEED_OFFSET)
     rows = []
     for p in a.weights:
         r = validate(load_any(p), val, cfg, rt)

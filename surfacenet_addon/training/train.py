@@ -149,15 +149,16 @@ def batches(trainer, workers: int):
     yield from torch.utils.data.DataLoader(ds, batch_size=None, num_workers=workers, prefetch_factor=2)
 
 
-def validation_set(cfg: TrainConfig, device="cpu", per_scene: int = 4):
-    """Fixed held-out cubes from validation scenes (seeds 10⁹ + i, never used for training):
-    x (N, val_pairs, 6, s, s, s) float16, label, mask (N, s, s, s)."""
+def validation_set(cfg: TrainConfig, device="cpu", per_scene: int = 4, first_seed: int = VAL_SEED):
+    """cfg.val_cubes fixed held-out cubes from validation scenes (seeds first_seed + i; every
+    seed ≥ 10⁹ is a validation seed, never used for training; other tools take their own
+    range above the trainer's): x (N, val_pairs, 6, s, s, s) float16, label, mask (N, s, s, s)."""
     scfg = SampleConfig(**{**cfg.sample.__dict__, "n_pairs": cfg.val_pairs})
     xs, labels, masks = [], [], []
     i = 0
     while sum(len(x) for x in xs) < cfg.val_cubes:
-        rs = make_scene(VAL_SEED + i, scfg, device)
-        gen = torch.Generator().manual_seed(VAL_SEED + i)
+        rs = make_scene(first_seed + i, scfg, device)
+        gen = torch.Generator().manual_seed(first_seed + i)
         cubes = [c for c in (sample_cube(rs, scfg, gen) for _ in range(per_scene)) if c is not None]
         cubes = cubes[: cfg.val_cubes - sum(len(x) for x in xs)]
         i += 1
