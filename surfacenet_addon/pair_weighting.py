@@ -29,7 +29,7 @@ import torch.nn as nn
 
 from .rejection import reject_cubes
 from .view_embedding import ViewPairModels, cube_view_embeddings
-from .view_pairs import PairRule
+from .view_pairs import PairRule, greedy_pairs
 
 
 @dataclass(frozen=True)
@@ -97,26 +97,8 @@ def top_pairs(weights: np.ndarray, candidate: np.ndarray, iu: np.ndarray, ju: np
     """Greedy choice of up to nv pairs per cube in decreasing weight, each view in at most
     max_pairs_per_view chosen pairs. weights, candidate: (C, Q) → pairs (C, nv, 2) int16
     (−1 padding) and their weights (C, nv) float32."""
-    C = weights.shape[0]
-    w = np.where(candidate, weights, -1.0)
-    order = np.argsort(-w, axis=1, kind="stable")
-    pairs = np.full((C, nv, 2), -1, np.int16)
-    out_w = np.zeros((C, nv), np.float32)
-    top = min(order.shape[1], max(4 * nv, nv + 2 * V))
-    for c in range(C):
-        used = np.zeros(V, np.int32)
-        k = 0
-        for q in order[c, :top]:
-            if k == nv or not candidate[c, q]:
-                break
-            i, j = iu[q], ju[q]
-            if used[i] >= max_pairs_per_view or used[j] >= max_pairs_per_view:
-                continue
-            pairs[c, k] = (i, j)
-            out_w[c, k] = weights[c, q]
-            used[i] += 1
-            used[j] += 1
-            k += 1
+    values = np.where(candidate, weights, -1.0)
+    pairs, out_w = greedy_pairs(values, candidate, iu, ju, nv, V, max_pairs_per_view)
     return pairs, out_w
 
 

@@ -70,35 +70,45 @@ def select_pairs(coverage: np.ndarray, angles: np.ndarray, nv: int, rule: PairRu
     Returns pairs (C, nv, 2) int16 (−1 padding), weights (C, nv) float32 (1 for a pair, 0
     for padding) and scores (C, nv) float32 (the rule's score, for reports).
     """
-    C, V = coverage.shape
+    V = coverage.shape[1]
     usable = coverage >= rule.min_coverage
     bell = np.exp(-0.5 * ((angles - rule.best_angle) / rule.angle_sigma) ** 2)
     inside = (angles >= rule.min_angle) & (angles <= rule.max_angle)
     score = bell * inside * (coverage[:, :, None] * coverage[:, None, :]) * (usable[:, :, None] & usable[:, None, :])
     iu, ju = np.triu_indices(V, 1)
     flat = score[:, iu, ju]  # (C, V(V-1)/2)
-    order = np.argsort(-flat, axis=1, kind="stable")
+    pairs, scores = greedy_pairs(flat, flat > 0, iu, ju, nv, V, rule.max_pairs_per_view)
+    weights = (pairs[:, :, 0] >= 0).astype(np.float32)
+    return pairs, weights, scores
+
+
+def greedy_pairs(values: np.ndarray, ok: np.ndarray, iu: np.ndarray, ju: np.ndarray, nv: int, V: int,
+                 max_pairs_per_view: int):
+    """Up to nv pairs per cube in decreasing `values`, stopping at the first pair that is not
+    `ok`, each view in at most max_pairs_per_view chosen pairs. values, ok: (C, Q) over the
+    pairs (iu[q], ju[q]). Returns pairs (C, nv, 2) int16 (−1 padding) and their values (C, nv)
+    float32 (0 for padding). The loop is over cubes and a few candidate pairs each; it runs
+    once per job on at most ~10^5 cubes."""
+    C = values.shape[0]
+    order = np.argsort(-values, axis=1, kind="stable")
     pairs = np.full((C, nv, 2), -1, np.int16)
-    scores = np.zeros((C, nv), np.float32)
-    # Greedy pick in score order, capping how often a view repeats. The loop is over cubes
-    # and a few candidate pairs each; it runs once per job on at most ~10^5 cubes.
+    out = np.zeros((C, nv), np.float32)
     top = min(order.shape[1], max(4 * nv, nv + 2 * V))
     for c in range(C):
         used = np.zeros(V, np.int32)
         k = 0
-        for p in order[c, :top]:
-            if flat[c, p] <= 0 or k == nv:
+        for q in order[c, :top]:
+            if k == nv or not ok[c, q]:
                 break
-            i, j = iu[p], ju[p]
-            if used[i] >= rule.max_pairs_per_view or used[j] >= rule.max_pairs_per_view:
+            i, j = iu[q], ju[q]
+            if used[i] >= max_pairs_per_view or used[j] >= max_pairs_per_view:
                 continue
             pairs[c, k] = (i, j)
-            scores[c, k] = flat[c, p]
+            out[c, k] = values[c, q]
             used[i] += 1
             used[j] += 1
             k += 1
-    weights = (pairs[:, :, 0] >= 0).astype(np.float32)
-    return pairs, weights, scores
+    return pairs, out
 
 
 def cube_test_points(cube_origins: np.ndarray, origin: np.ndarray, voxel_size: float, s: int) -> np.ndarray:
