@@ -29,6 +29,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .errors import WeightsError
+from .weights import read_weights_file
 
 FORMAT = "surfacenet-view-pairs"
 VERSION = 1
@@ -289,16 +290,8 @@ def load_view_pair_weights(path: str | None = None, device="cpu") -> ViewPairMod
         path = default_view_pair_weights()
         if path is None:
             raise WeightsError("no view-pair weights are shipped with this build (weights/view_pairs.pt)")
-    if not os.path.exists(path):
-        raise WeightsError(f"view-pair weights file not found: {path}")
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many types for a damaged file
-        raise WeightsError(f"view-pair weights file {path} is corrupt or not a weights file ({type(e).__name__}: {e})") from None
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise WeightsError(f"{path} is not a view-pair weights file (e, r and rejection model)")
-    if blob.get("version") != VERSION:
-        raise WeightsError(f"{path} has view-pair weights format version {blob.get('version')}, this build reads {VERSION}")
+    blob = read_weights_file(path, FORMAT, VERSION, "view-pair weights",
+                             "a view-pair weights file (e, r and the rejection model)")
     try:
         emb = ViewEmbedding(EmbeddingConfig.from_dict(blob["embedding"]["config"]))
         emb.load_state_dict(_float(blob["embedding"]["state_dict"]), strict=True)

@@ -31,6 +31,24 @@ def default_weights_path() -> str | None:
     return SHIPPED_WEIGHTS if os.path.exists(SHIPPED_WEIGHTS) else None
 
 
+def read_weights_file(path: str, fmt: str, version: int, label: str, kind: str) -> dict:
+    """The checked dict of a weights file (SurfaceNet's or the view pairs'): it exists, loads
+    with weights_only, and has the expected format and version; else WeightsError. label
+    names the file in messages ("weights", "view-pair weights"), kind what it should be
+    ("a SurfaceNet weights file")."""
+    if not os.path.exists(path):
+        raise WeightsError(f"{label} file not found: {path}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a damaged file
+        raise WeightsError(f"{label} file {path} is corrupt or not {kind} ({type(e).__name__}: {e})") from None
+    if not isinstance(blob, dict) or blob.get("format") != fmt:
+        raise WeightsError(f"{path} is not {kind}")
+    if blob.get("version") != version:
+        raise WeightsError(f"{path} has {label} format version {blob.get('version')}, this build reads {version}")
+    return blob
+
+
 def load_weights(path: str | None, device="cpu") -> tuple[SurfaceNet, dict]:
     """Build the network a weights file describes and load it (eval mode).
 
@@ -43,16 +61,7 @@ def load_weights(path: str | None, device="cpu") -> tuple[SurfaceNet, dict]:
             raise WeightsError(
                 "no trained weights are shipped with this build; pass a weights file with --weights"
             )
-    if not os.path.exists(path):
-        raise WeightsError(f"weights file not found: {path}")
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many types for a damaged file
-        raise WeightsError(f"weights file {path} is corrupt or not a SurfaceNet weights file ({type(e).__name__}: {e})") from None
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise WeightsError(f"{path} is not a SurfaceNet weights file")
-    if blob.get("version") != VERSION:
-        raise WeightsError(f"{path} has weights format version {blob.get('version')}, this build reads {VERSION}")
+    blob = read_weights_file(path, FORMAT, VERSION, "weights", "a SurfaceNet weights file")
     config = SurfaceNetConfig.from_dict(blob.get("config", {}))
     model = SurfaceNet(config)
     state = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
