@@ -8,7 +8,10 @@ the weighted mean p_x = Σ w p_x^(i,j) / Σ w.
 - r: 100 sigmoid hidden units, one linear output (the paper's); made symmetric in the two
   views by averaging r(θ, d, e_i, e_j) and r(θ, d, e_j, e_i).
 - Candidates: the pairs the geometric rule (view_pairs.py) would consider at all: both
-  views see at least `min_coverage` of the cube, θ within [min_angle, max_angle]. The
+  views see at least `min_coverage` of the cube, θ within [min_angle, max_angle], among at
+  most `max_learned_views` views per cube spread over its directions (view_pairs.spread_views:
+  the embeddings are the expensive part, and 16 well-spread views of 49 still leave
+  pairs near every useful angle). The
   learned weights only reorder and weigh them, and each view appears in at most
   `max_pairs_per_view` of a cube's chosen pairs, as with the geometric rule.
 
@@ -29,7 +32,7 @@ import torch.nn as nn
 
 from .rejection import reject_cubes
 from .view_embedding import ViewPairModels, cube_view_embeddings
-from .view_pairs import PairRule, greedy_pairs
+from .view_pairs import PairRule, greedy_pairs, spread_views
 
 
 @dataclass(frozen=True)
@@ -116,12 +119,14 @@ class PairPlan:
     """For the report: cubes_rejected and why, modes, seconds."""
 
 
-def candidate_pairs(coverage: torch.Tensor, angles: torch.Tensor, rule: PairRule):
-    """coverage: (C, V); angles: (C, V, V) degrees → candidate (C, Q) bool, θ (C, Q)
-    radians and the pair index iu, ju (Q,) of the upper triangle."""
+def candidate_pairs(coverage: torch.Tensor, angles: torch.Tensor, rule: PairRule, usable: torch.Tensor | None = None):
+    """coverage: (C, V); angles: (C, V, V) degrees; usable: (C, V) bool views that may pair
+    (default: coverage ≥ min_coverage) → candidate (C, Q) bool, θ (C, Q) radians and the
+    pair index iu, ju (Q,) of the upper triangle."""
     V = coverage.shape[1]
     iu, ju = torch.triu_indices(V, V, 1, device=coverage.device)
-    usable = coverage >= rule.min_coverage
+    if usable is None:
+        usable = coverage >= rule.min_coverage
     ang = angles[:, iu, ju]
     cand = usable[:, iu] & usable[:, ju] & (ang >= rule.min_angle) & (ang <= rule.max_angle)
     return cand, torch.deg2rad(ang).float(), iu, ju
@@ -149,8 +154,8 @@ def plan_view_pairs(models: ViewPairModels, views, centers: np.ndarray, edge: fl
     dev = views.device
     cov = torch.as_tensor(coverage, device=dev)
     ang = torch.as_tensor(angles, device=dev)
-    cand, theta, iu, ju = candidate_pairs(cov, ang, rule)
-    usable = cov >= rule.min_coverage
+    usable = torch.as_tensor(spread_views(coverage >= rule.min_coverage, coverage, angles, rule.max_learned_views), device=dev)
+    cand, theta, iu, ju = candidate_pairs(cov, ang, rule, usable)
     emb, _ = cube_view_embeddings(models.embedding, views, torch.as_tensor(centers), edge, usable)
     d = (emb[:, iu] - emb[:, ju]).norm(dim=-1)  # (C, Q)
     keep = np.ones(C, bool)

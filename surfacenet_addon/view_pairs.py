@@ -34,6 +34,9 @@ class PairRule:
     """Fraction of the cube's test points (a 4×4×4 lattice) a view must see."""
     max_pairs_per_view: int = 2
     """Most pairs of one cube that may share a view."""
+    max_learned_views: int = 16
+    """Most views per cube whose patches the learned selection embeds (spread_views); the
+    embedding of every (cube, view) is what the learned selection spends its time on."""
 
 
 def view_coverage(cube_points: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, sizes: np.ndarray) -> np.ndarray:
@@ -61,6 +64,33 @@ def pair_angles(centers: np.ndarray, cam_centers: np.ndarray) -> np.ndarray:
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     cos = np.clip(np.einsum("cvk,cwk->cvw", d, d), -1.0, 1.0)
     return np.degrees(np.arccos(cos))
+
+
+def spread_views(usable: np.ndarray, coverage: np.ndarray, angles: np.ndarray, max_views: int) -> np.ndarray:
+    """At most max_views usable views per cube, spread over the directions the cube is seen
+    from: the view of highest coverage first, then again and again the usable view whose
+    smallest angle to the views already kept is largest (farthest-point sampling on the
+    rays to the cube centre). A dense capture (49 views on an arc) keeps views about as far
+    apart as the geometric rule's best pair angle, a sparse one keeps all its views.
+
+    usable: (C, V) bool; coverage: (C, V); angles: (C, V, V) degrees → (C, V) bool ⊆ usable.
+    """
+    C, V = usable.shape
+    if max_views >= V:
+        return usable.copy()
+    keep = np.zeros_like(usable)
+    rows = np.arange(C)
+    first = np.argmax(np.where(usable, coverage, -1.0), axis=1)
+    has = usable[rows, first]
+    keep[rows[has], first[has]] = True
+    nearest = np.where(usable, angles[rows, first], -np.inf)  # (C, V) angle to the closest kept view
+    for _ in range(max_views - 1):
+        cand = np.where(keep | ~usable, -np.inf, nearest)
+        nxt = np.argmax(cand, axis=1)
+        ok = np.isfinite(cand[rows, nxt])
+        keep[rows[ok], nxt[ok]] = True
+        nearest = np.minimum(nearest, angles[rows, nxt])
+    return keep
 
 
 def select_pairs(coverage: np.ndarray, angles: np.ndarray, nv: int, rule: PairRule = PairRule()):

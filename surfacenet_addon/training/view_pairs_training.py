@@ -351,7 +351,7 @@ def calibration_rows(net, work_dir: str, scenes=CALIBRATION_SCENES, rule: PairRu
     from ..rejection import surface_voxels_per_cube
     from ..synthetic_scene import write_scene
     from ..view_embedding import cube_view_embeddings
-    from ..view_pairs import cube_test_points, pair_angles, view_coverage
+    from ..view_pairs import cube_test_points, pair_angles, spread_views, view_coverage
     from ..volume import cube_margin
 
     rows = []
@@ -368,8 +368,9 @@ def calibration_rows(net, work_dir: str, scenes=CALIBRATION_SCENES, rule: PairRu
         pts = cube_test_points(origins, grid.origin, grid.voxel_size, s)
         cov = torch.as_tensor(view_coverage(pts, K, R, t, np.array([[c.width, c.height] for c in cams], float)))
         ang = torch.as_tensor(pair_angles(pts[:, -1], np.stack([c.center for c in cams])))
-        cand, _, iu, ju = candidate_pairs(cov, ang, rule)
-        emb, _ = cube_view_embeddings(net, views, torch.as_tensor(pts[:, -1]), s * grid.voxel_size, cov >= rule.min_coverage)
+        usable = torch.as_tensor(spread_views((cov >= rule.min_coverage).numpy(), cov.numpy(), ang.numpy(), rule.max_learned_views))
+        cand, _, iu, ju = candidate_pairs(cov, ang, rule, usable)  # as the pipeline forms them
+        emb, _ = cube_view_embeddings(net, views, torch.as_tensor(pts[:, -1]), s * grid.voxel_size, usable)
         d = torch.where(cand, (emb[:, iu] - emb[:, ju]).norm(dim=-1), torch.full(cand.shape, 9.0))
         d3 = torch.sort(d, 1).values[:, :3]
         d3 = torch.cat([d3, torch.full((len(d3), max(0, 3 - d3.shape[1])), 9.0)], 1)
@@ -581,6 +582,26 @@ def compare_fusion(r_net, data, nvs=(1, 3, 5, 6)) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 
+def fit_and_calibrate_rejection(net, scenes, val, out, report) -> RejectionModel:
+    """Stage 2: the logistic model on d, fitted on half the training scenes and calibrated on
+    the ring scenes next to OUT; its figures go into report["rejection"]."""
+    gen = torch.Generator().manual_seed(7)
+    d, y, kind = rejection_data(net, scenes[: max(1, len(scenes) // 2)], 200, gen)
+    cube_d = surface_cube_pairs(net, val, 60, gen)
+    rej, kept = fit_rejection(d, y, cube_d)
+    rej, cal = calibrate_rule(rej, calibration_rows(net, os.path.dirname(os.path.abspath(out))))
+    vd, vy, vk = rejection_data(net, val, 200, gen)
+    p = rej.probability(vd) >= 0.5
+    report["rejection"] = {
+        **rej.to_dict(), "d_max": rej.d_max, "surface_cubes_kept_at_fit": kept, "surface_cubes": len(cube_d), "calibration": cal,
+        "heldout_pairs": {"positive_similar": float(p[vy == 1].mean()), "occluded_similar": float(p[vk == 1].mean()) if (vk == 1).any() else None,
+                          "empty_similar": float(p[vk == 2].mean()) if (vk == 2).any() else None,
+                          "n": [int((vy == 1).sum()), int((vk == 1).sum()), int((vk == 2).sum())]},
+    }
+    log(f"rejection: {report['rejection']}")
+    return rej
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m surfacenet_addon.training.view_pairs_training", description=__doc__.splitlines()[0])
     ap.add_argument("out", help="weights file to write (e.g. surfacenet_addon/weights/view_pairs.pt)")
@@ -594,6 +615,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scene-cache", default=None, help="folder keeping the renders between runs")
     ap.add_argument("--resume", action="store_true", help="continue the embedding from OUT.embedding.ckpt")
     ap.add_argument("--skip-embedding", action="store_true", help="use OUT.embedding.ckpt as it is")
+    ap.add_argument("--embedding-from", default=None, metavar="FILE",
+                    help="refit r only: keep e and the rejection model of this view-pair weights file "
+                         "(e.g. the shipped one) and report its r beside the new one")
     ap.add_argument("--recalibrate", action="store_true",
                     help="only redo the cube rule's calibration (stage 2, last step) of the weights in OUT")
     a = ap.parse_args(argv)
@@ -622,7 +646,17 @@ def main(argv=None) -> int:
     net = ViewEmbedding(EmbeddingConfig())
     ckpt = a.out + ".embedding.ckpt"
     state = torch.load(ckpt, weights_only=True) if (a.resume or a.skip_embedding) and os.path.exists(ckpt) else None
-    if a.skip_embedding and state:
+    previous = None
+    if a.embedding_from:
+        from ..view_embedding import load_view_pair_weights
+
+        previous = load_view_pair_weights(a.embedding_from)
+        net, rej = previous.embedding, previous.rejection
+        net.eval()
+        report["embedding"] = previous.meta.get("embedding", {})
+        report["rejection"] = previous.meta.get("rejection", {})
+        log(f"e and the rejection model kept from {a.embedding_from}")
+    elif a.skip_embedding and state:
         net.load_state_dict(state["model"])
         net.eval()
         report["embedding"] = {"steps": state["step"], **triplet_accuracy(net, val)}
@@ -630,20 +664,8 @@ def main(argv=None) -> int:
         report["embedding"] = train_embedding(net, scenes, a.minutes, ckpt, val_scenes=val, state=state)
     log(f"embedding: {report['embedding']}")
 
-    gen = torch.Generator().manual_seed(7)
-    d, y, kind = rejection_data(net, scenes[: max(1, len(scenes) // 2)], 200, gen)
-    cube_d = surface_cube_pairs(net, val, 60, gen)
-    rej, kept = fit_rejection(d, y, cube_d)
-    rej, cal = calibrate_rule(rej, calibration_rows(net, os.path.dirname(os.path.abspath(a.out))))
-    vd, vy, vk = rejection_data(net, val, 200, gen)
-    p = rej.probability(vd) >= 0.5
-    report["rejection"] = {
-        **rej.to_dict(), "d_max": rej.d_max, "surface_cubes_kept_at_fit": kept, "surface_cubes": len(cube_d), "calibration": cal,
-        "heldout_pairs": {"positive_similar": float(p[vy == 1].mean()), "occluded_similar": float(p[vk == 1].mean()) if (vk == 1).any() else None,
-                          "empty_similar": float(p[vk == 2].mean()) if (vk == 2).any() else None,
-                          "n": [int((vy == 1).sum()), int((vk == 1).sum()), int((vk == 2).sum())]},
-    }
-    log(f"rejection: {report['rejection']}")
+    if previous is None:
+        rej = fit_and_calibrate_rejection(net, scenes, val, a.out, report)
 
     surfacenet, runtime, target = None, None, "visibility-proxy"
     if a.surfacenet and os.path.exists(a.surfacenet):
@@ -664,6 +686,8 @@ def main(argv=None) -> int:
     r_net = train_r(train_data)
     report["pair_weight"] = {"target": target, "train_cubes": len(train_data), "test_cubes": len(test_data),
                              "pairs_per_cube": a.r_pairs, "f_test": compare_fusion(r_net, test_data), "f_train": compare_fusion(r_net, train_data, (3,))}
+    if previous is not None:
+        report["pair_weight"]["f_test_previous_r"] = compare_fusion(previous.pair_weight, test_data)
     log(f"r: {json.dumps(report['pair_weight'])}")
 
     report["seconds"] = round(time.time() - t_all, 1)
