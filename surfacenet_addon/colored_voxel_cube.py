@@ -91,29 +91,35 @@ def build_grid_cvcs(views: ViewStack, origin, voxel_size: float, cube_origins: t
 
 def _sample_views(views, view_index, project, B, spatial, subtract_mean):
     """Shared sampling: project(v, rows) → uv (N, 2), depth (N,) for the samples `rows` of
-    view v; each view's image is sampled once for all its samples."""
+    view v; each view's image is sampled once for all its samples. Samples ordered by view
+    (as cube_batch orders them) are written in place, without a gather-and-copy."""
     n = spatial.numel()
     dev = views.device
-    cvc = torch.zeros(B, 3, n, device=dev)
-    valid = torch.zeros(B, n, dtype=torch.bool, device=dev)
+    cvc = torch.empty(B, 3, n, device=dev)
+    valid = torch.empty(B, n, dtype=torch.bool, device=dev)
     view_index = torch.as_tensor(view_index, device="cpu")
     for v in torch.unique(view_index).tolist():
-        rows = (view_index == v).nonzero().squeeze(1).to(dev)
-        uv, depth = project(v, rows)
-        uv, depth = uv.float(), depth.float()
+        rows = (view_index == v).nonzero().squeeze(1)
+        b = len(rows)
+        uv, depth = project(v, rows.to(dev))
         W, H = views.sizes[v].tolist()
-        ok = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= W) & (uv[:, 1] >= 0) & (uv[:, 1] <= H)
         # grid_sample with align_corners=False maps -1 / +1 to the outer edges of the border
-        # pixels, which is exactly our [0, W] × [0, H] image convention.
-        grid = uv * torch.tensor([2 / W, 2 / H], device=dev) - 1
+        # pixels, which is exactly our [0, W] × [0, H] image convention: a voxel is valid
+        # when it lies in front of the camera and |grid| ≤ 1 on both axes.
+        grid = torch.addcmul(torch.tensor(-1.0, device=dev), uv.float(), torch.tensor([2 / W, 2 / H], device=dev))
+        ok = (grid.abs().amax(1) <= 1) & (depth > 0)
         grid.masked_fill_(~ok.unsqueeze(1), 0.0)
         col = F.grid_sample(
             views.images[v], grid.view(1, 1, -1, 2), mode="bilinear", padding_mode="border", align_corners=False
-        )  # (1, 3, 1, N)
-        okr = ok.view(len(rows), n)
-        col = col.view(3, len(rows), n).permute(1, 0, 2) * okr.unsqueeze(1)
-        cvc.index_copy_(0, rows, col)
-        valid.index_copy_(0, rows, okr)
+        ).view(3, b, n).permute(1, 0, 2)  # (b, 3, n)
+        okr = ok.view(b, n)
+        a = int(rows[0])
+        if int(rows[-1]) - a + 1 == b:  # contiguous rows: write in place
+            torch.mul(col, okr.unsqueeze(1), out=cvc[a : a + b])
+            valid[a : a + b] = okr
+        else:
+            cvc.index_copy_(0, rows.to(dev), col * okr.unsqueeze(1))
+            valid.index_copy_(0, rows.to(dev), okr)
     cvc = cvc.view(B, 3, *spatial)
     valid = valid.view(B, *spatial)
     if subtract_mean:
@@ -125,10 +131,12 @@ def subtract_cube_mean(cvc: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """cvc: (B, 3, s, s, s) colours, valid: (B, s, s, s) → each sample's colours minus the
     mean colour of its valid voxels, invalid voxels 0. Removes a view's overall brightness
     so that the network compares patterns, not exposure."""
-    v = valid.unsqueeze(1).to(cvc.dtype)
-    cnt = v.sum((2, 3, 4), keepdim=True).clamp_min(1)
-    mean = (cvc * v).sum((2, 3, 4), keepdim=True) / cnt
-    return (cvc - mean) * v
+    B, C = cvc.shape[:2]
+    v = valid.reshape(B, 1, -1).to(cvc.dtype)
+    flat = cvc.reshape(B, C, -1)
+    cnt = v.sum(2, keepdim=True).clamp_min(1)
+    mean = torch.bmm(flat, v.transpose(1, 2)) / cnt  # (B, C, 1): Σ over the valid voxels in one pass
+    return (flat - mean).mul_(v).view_as(cvc)
 
 
 def cube_centers(origin, voxel_size: float, cube_origins: torch.Tensor, s: int) -> torch.Tensor:

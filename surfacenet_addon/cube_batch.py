@@ -24,12 +24,10 @@ def process_batch(model, runtime, views, grid, origins, pairs, weights, s, optio
     of its candidate voxels."""
     t0 = time.perf_counter()
     B, P = pairs.shape[:2]
-    # One CVC per distinct (cube, view) of the batch.
-    samples = {}
-    for b in range(B):
-        for v in np.unique(pairs[b][pairs[b] >= 0]):
-            samples[(b, int(v))] = len(samples)
-    keys = list(samples)
+    # One CVC per distinct (cube, view) of the batch, ordered by view so that each view's
+    # samples are one block (colored_voxel_cube writes them in place).
+    keys = sorted({(b, int(v)) for b in range(B) for v in np.unique(pairs[b][pairs[b] >= 0])}, key=lambda k: (k[1], k[0]))
+    samples = {k: i for i, k in enumerate(keys)}
     sample_cube = torch.tensor([k[0] for k in keys])
     sample_view = torch.tensor([k[1] for k in keys])
     raw, valid = cvc_mod.build_grid_cvcs(
