@@ -110,12 +110,25 @@ def project(points: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray):
 def pixel_ids(points: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, width: int, height: int) -> np.ndarray:
     """points: (N, 3) → (N,) int64 index v·W + u of the pixel each point projects into, −1 for
     points behind the camera or outside the image. Points on the same pixel share a ray,
-    which is what ray pooling groups by."""
-    uv, depth = project(points, K, R, t)
-    ok = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
-    u = np.clip(np.floor(uv[:, 0]), 0, width - 1).astype(np.int64)
-    v = np.clip(np.floor(uv[:, 1]), 0, height - 1).astype(np.int64)
-    return np.where(ok, v * width + u, -1)
+    which is what ray pooling groups by.
+
+    The pipeline calls this for every candidate voxel and view (millions of points), so it
+    is written as a few element-wise passes with K R and K t folded: a (N, 3) @ (3, 3)
+    matmul goes through BLAS, whose threads spin against the network's on a busy CPU."""
+    P, c = K @ R, K @ t
+    p = np.asarray(points, dtype=np.float64)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    w = x * P[2, 0] + y * P[2, 1] + z * P[2, 2] + c[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (x * P[0, 0] + y * P[0, 1] + z * P[0, 2] + c[0]) / w
+        v = (x * P[1, 0] + y * P[1, 1] + z * P[1, 2] + c[1]) / w
+    ok = (w > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    ids = np.floor(v, out=v)
+    ids *= width
+    ids += np.floor(u, out=u)
+    out = np.full(len(p), -1, np.int64)
+    out[ok] = ids[ok]
+    return out
 
 
 def validate_camera(cam: Camera) -> None:
