@@ -43,6 +43,8 @@ from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "demo"))
+from cycles_render import cycles_settings, look_at  # noqa: E402  (shared with the demo scene)
 DEFAULT_OUT = os.path.join(ROOT, "runs", "cycles_val")
 #: Package name under which the repository (the extension's root) is imported here.
 _PKG = "_surfacenet_repo"
@@ -304,11 +306,6 @@ def rig_directions(rig: str, n: int, rng) -> np.ndarray:
     return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
 
 
-def _look_at(obj, target) -> None:
-    direction = Vector(target) - obj.location
-    obj.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
-
-
 def _focal_to_fit(points: np.ndarray, positions: np.ndarray, targets: np.ndarray, W: int, H: int, fill: float) -> float:
     """The largest focal length (pixels) with which every camera (at positions, looking at
     targets, Blender's up = +z) sees all points inside `fill` of its half image."""
@@ -423,26 +420,6 @@ def _quiet(enabled: bool = True):
             os.close(fd)
 
 
-def _render_settings(scene, width, height, samples, threads) -> None:
-    r = scene.render
-    r.engine = "CYCLES"
-    scene.cycles.device = "CPU"
-    scene.cycles.samples = samples
-    scene.cycles.use_denoising = False
-    scene.cycles.use_adaptive_sampling = False
-    scene.cycles.max_bounces = 3
-    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
-    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
-    r.threads_mode = "FIXED"
-    r.threads = max(1, threads)
-    r.film_transparent = False
-    r.image_settings.file_format = "PNG"
-    r.image_settings.color_mode = "RGB"
-    r.image_settings.color_depth = "8"
-    scene.view_settings.view_transform = "Standard"
-    scene.view_settings.look = "None"
-
-
 def _lights(scene, rng) -> dict:
     sun_data = bpy.data.lights.new("Sun", "SUN")
     sun_data.energy = float(rng.uniform(2.5, 4.5))
@@ -537,7 +514,7 @@ def build_scene(out_dir: str, seed: int = 0, index: int = 0, n_cameras: int = 40
     bbox = np.concatenate([lo, hi])
 
     # cameras: a rig around the volume's centre, one lens per scene that frames the objects
-    _render_settings(scene, width, height, samples, threads)
+    cycles_settings(scene, width, height, samples, threads, bounces=3)
     centre = (lo + hi) / 2
     centre[2] = 0.4 * (hi[2] - lo[2]) + lo[2]
     radius_b = 0.5 * float(np.linalg.norm(hi - lo))
@@ -561,7 +538,7 @@ def build_scene(out_dir: str, seed: int = 0, index: int = 0, n_cameras: int = 40
         cam = bpy.data.objects.new(name, data)
         scene.collection.objects.link(cam)
         cam.location = tuple(cam_pos[i])
-        _look_at(cam, tuple(targets[i]))
+        look_at(cam, tuple(targets[i]))
         scene.camera = cam
         path = os.path.join(img_dir, f"{name}.png")
         scene.render.filepath = path

@@ -30,6 +30,8 @@ from mathutils import Matrix, Vector
 from mathutils.kdtree import KDTree
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "demo"))
+from cycles_render import cycles_settings  # noqa: E402  (shared with the demo scene)
 _PKG = "_surfacenet_repo"
 
 
@@ -81,20 +83,7 @@ def look_matrix(position: np.ndarray, target: np.ndarray) -> Matrix:
 
 
 def setup_render(scene, width: int, height: int, samples: int, threads: int) -> None:
-    r = scene.render
-    r.engine = "CYCLES"
-    scene.cycles.device = "CPU"
-    scene.cycles.samples = samples
-    scene.cycles.use_denoising = False
-    scene.cycles.use_adaptive_sampling = False
-    scene.cycles.max_bounces = 1
-    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
-    r.threads_mode = "FIXED"
-    r.threads = max(1, threads)
-    r.film_transparent = True
-    r.image_settings.file_format = "PNG"
-    r.image_settings.color_mode = "RGBA"
-    scene.view_settings.view_transform = "Standard"
+    cycles_settings(scene, width, height, samples, threads, bounces=1, transparent=True)
     world = bpy.data.worlds.new("World")
     scene.world = world
     if world.node_tree is None:

@@ -15,7 +15,9 @@ import sys
 import time
 
 import bpy
-from mathutils import Vector
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from cycles_render import cycles_settings, look_at  # noqa: E402
 
 
 def _clear_file() -> None:
@@ -68,11 +70,6 @@ def _material(name: str, kind: str):
         nt.links.new(mix.outputs["Result"], ramp.inputs["Fac"])
         nt.links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
     return mat
-
-
-def _look_at(obj, target) -> None:
-    direction = Vector(target) - obj.location
-    obj.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
 
 
 def camera_positions(n: int, radius: float, heights=(0.9, 1.8)) -> list[tuple[float, float, float]]:
@@ -132,20 +129,7 @@ def build_scene(out_dir: str, n_cameras: int = 24, width: int = 320, height: int
     if bg is not None:
         bg.inputs["Color"].default_value = (0.35, 0.35, 0.38, 1)
 
-    # render settings: Cycles on the CPU, few samples, colours as they are
-    r = scene.render
-    r.engine = "CYCLES"
-    scene.cycles.device = "CPU"
-    scene.cycles.samples = samples
-    scene.cycles.use_denoising = False
-    scene.cycles.use_adaptive_sampling = False
-    scene.cycles.max_bounces = 2
-    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
-    r.threads_mode = "FIXED"
-    r.threads = max(1, threads)
-    r.image_settings.file_format = "PNG"
-    r.image_settings.color_mode = "RGB"
-    scene.view_settings.view_transform = "Standard"
+    cycles_settings(scene, width, height, samples, threads, bounces=2)
 
     # cameras, each rendered to its photo
     t0 = time.perf_counter()
@@ -158,10 +142,10 @@ def build_scene(out_dir: str, n_cameras: int = 24, width: int = 320, height: int
         cam = bpy.data.objects.new(name, data)
         scene.collection.objects.link(cam)
         cam.location = pos
-        _look_at(cam, (0, 0, 0.45))
+        look_at(cam, (0, 0, 0.45))
         scene.camera = cam
         path = os.path.join(img_dir, f"{name}.png")
-        r.filepath = path
+        scene.render.filepath = path
         bpy.ops.render.render(write_still=True)
         img = bpy.data.images.load(path, check_existing=True)
         img.name = name
