@@ -26,6 +26,7 @@ from . import colored_voxel_cube as cvc_mod
 from .candidate_spool import CandidateSpool
 from .cube_batch import CANDIDATE_FLOOR, candidate_rays, process_batch
 from .errors import Cancelled, InputError, ResourceError
+from .footprint import TRAINED_FOOTPRINT_MAX, match_footprints, shrink_image
 from .images import load_image
 from .job import Job
 from .result_cache import ResultCache, save_cache
@@ -76,6 +77,9 @@ class RunOptions:
     spool_dir: str | None = None
     """Folder of the candidate spool's (unlinked) temporary files; None: the folder of the
     job's cache if it exists, else the system's temporary folder."""
+    match_footprint: bool = True
+    """Shrink the photos of views whose voxels would span more pixels than the network was
+    trained on (footprint.py); False: always the full resolution."""
 
 
 @dataclass
@@ -123,12 +127,15 @@ def candidate_memory(spooled_bytes: float) -> float:
     return CANDIDATE_PEAK_FACTOR * spooled_bytes
 
 
-def _load_views(job: Job, progress=None):
+def _load_views(job: Job, progress=None, cameras=None):
+    """The job's images as (H, W, 3) uint8, each checked against its camera's size and, when
+    `cameras` (footprint.match_footprints) has a smaller size for it, shrunk to that."""
     images = []
     for i, cam in enumerate(job.cameras):
         if not cam.image_path:
             raise InputError(f"camera {cam.name!r} has no image")
-        images.append(load_image(cam.image_path, expected_size=(cam.width, cam.height)))
+        img = load_image(cam.image_path, expected_size=(cam.width, cam.height))
+        images.append(shrink_image(img, cameras[i]) if cameras is not None else img)
         if progress:
             progress("load", i + 1, len(job.cameras))
     return images
@@ -203,7 +210,16 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     grid, origins, pairs, weights, counts = plan_cubes(job, options.pair_rule)
     progress("select", 1, 1)
     s, nv = job.cube_size, job.params.nv
-    image_bytes = sum(c.width * c.height * 3 * 4 for c in job.cameras)
+    # From here on the cameras are those of the photos as the network sees them.
+    cameras, footprints = job.cameras, None
+    if options.match_footprint:
+        cameras, footprints = match_footprints(job.cameras, grid.origin + (grid.shape - 1) / 2 * grid.voxel_size,
+                                               grid.voxel_size)
+        if footprints["views_shrunk"]:
+            log(f"voxels span {footprints['footprint_px_median']:.1f} px (median view), more than the "
+                f"{TRAINED_FOOTPRINT_MAX:g} px the network was trained on: {footprints['views_shrunk']} photos "
+                f"shrunk by {', '.join(map(str, footprints['shrink_factors']))}×")
+    image_bytes = sum(c.width * c.height * 3 * 4 for c in cameras)
     need = estimate_memory(len(origins), s, nv, image_bytes)
     budget = options.memory_budget or 0.5 * _available_memory()
     if need > budget:
@@ -228,10 +244,10 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         model, weights_meta = load_weights(job.weights, device="cpu")
     else:
         raise InputError(f"unknown method {options.method!r} (surfacenet or photo-consistency)")
-    images = _load_views(job, progress)
-    K = np.stack([c.K for c in job.cameras])
-    R = np.stack([c.R for c in job.cameras])
-    t = np.stack([c.t for c in job.cameras])
+    images = _load_views(job, progress, cameras)
+    K = np.stack([c.K for c in cameras])
+    R = np.stack([c.R for c in cameras])
+    t = np.stack([c.t for c in cameras])
     # One model and one copy of the images per device; batches go round-robin. SurfaceNet
     # runs in its exact inference form (BatchNorm folded, fused convolutions: inference.py).
     def device_model(rt):
@@ -245,7 +261,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     # Learned pairs and weights, early rejection: rejected cubes leave the plan (and the
     # cache) like the unseen ones, so every shard still plans the same cubes.
     t0 = time.perf_counter()
-    plan = plan_job_pairs(job.cameras, workers[0][2], grid, origins, s, nv, (pairs, weights), options.pairs,
+    plan = plan_job_pairs(cameras, workers[0][2], grid, origins, s, nv, (pairs, weights), options.pairs,
                           options.fusion, options.rejection, options.view_pair_weights, options.pair_rule, log)
     origins, pairs, weights = origins[plan.keep], plan.pairs[plan.keep], plan.weights[plan.keep]
     lap("select", t0)
@@ -288,7 +304,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
                     cube=np.full(len(local), c, np.int32),
                     core=core_mask(origins[c], s, grid.shape)[tuple(local.T)],
                     probs=probs,
-                    rays=candidate_rays(job.cameras, grid.centers(coords), pairs[c]),
+                    rays=candidate_rays(cameras, grid.centers(coords), pairs[c]),
                     colors=colors,
                 )
             lap("rays", t_rays)
@@ -341,6 +357,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
                          "candidates_peak": int(candidate_memory(spooled))},
         "points": int(len(surface.points)),
         "views": len(job.cameras),
+        "footprint": footprints,
         "grid_shape": grid.shape.tolist(),
         "voxel_size": grid.voxel_size,
         "cube_size": s,
