@@ -65,6 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fuse the pairs with the learned weights or the plain mean")
     r.add_argument("--no-rejection", action="store_true", help="run the network on every cube (no early rejection)")
     r.add_argument("--view-pair-weights", default=None, help="e, r and rejection weights (default: the shipped ones)")
+    r.add_argument("--full-resolution", action="store_true",
+                   help="keep every photo at full size, even where a voxel spans more pixels than the network was trained on")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--shard", default="0/1", metavar="I/N",
                    help="compute only shard I of N (0-based); join the parts with 'merge'")
@@ -129,7 +131,8 @@ def cmd_reconstruct(a) -> int:
     rec = reconstruct(
         job,
         RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard, pairs=a.pairs,
-                   fusion=a.fusion, rejection=not a.no_rejection, view_pair_weights=a.view_pair_weights),
+                   fusion=a.fusion, rejection=not a.no_rejection, view_pair_weights=a.view_pair_weights,
+                   match_footprint=not a.full_resolution),
         progress=None if a.quiet else _progress_bar(),
         log=None if a.quiet else (lambda m: print(m, file=sys.stderr)),
     )
