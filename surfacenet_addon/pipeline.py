@@ -211,14 +211,13 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     progress("select", 1, 1)
     s, nv = job.cube_size, job.params.nv
     # From here on the cameras are those of the photos as the network sees them.
-    cameras, footprints = job.cameras, None
-    if options.match_footprint:
-        cameras, footprints = match_footprints(job.cameras, grid.origin + (grid.shape - 1) / 2 * grid.voxel_size,
-                                               grid.voxel_size)
-        if footprints["views_shrunk"]:
-            log(f"voxels span {footprints['footprint_px_median']:.1f} px (median view), more than the "
-                f"{TRAINED_FOOTPRINT_MAX:g} px the network was trained on: {footprints['views_shrunk']} photos "
-                f"shrunk by {', '.join(map(str, footprints['shrink_factors']))}×")
+    centre = grid.origin + (grid.shape - 1) / 2 * grid.voxel_size
+    cameras, footprints = match_footprints(job.cameras, centre, grid.voxel_size,
+                                           TRAINED_FOOTPRINT_MAX if options.match_footprint else float("inf"))
+    if footprints["views_shrunk"]:
+        log(f"voxels span {footprints['footprint_px_median']:.1f} px (median view), more than the "
+            f"{TRAINED_FOOTPRINT_MAX:g} px the network was trained on: {footprints['views_shrunk']} photos "
+            f"shrunk by {', '.join(map(str, footprints['shrink_factors']))}×")
     image_bytes = sum(c.width * c.height * 3 * 4 for c in cameras)
     need = estimate_memory(len(origins), s, nv, image_bytes)
     budget = options.memory_budget or 0.5 * _available_memory()

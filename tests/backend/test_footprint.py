@@ -66,5 +66,6 @@ def test_a_coarse_voxel_runs_on_shrunk_photos(tmp_path):
     W, H = round(job.cameras[0].width / 2), round(job.cameras[0].height / 2)
     assert rec.cache.voxel_rays.max() < W * H
     full = reconstruct(job, RunOptions(threads=1, match_footprint=False))
-    assert full.report["footprint"] is None
+    assert full.report["footprint"]["views_shrunk"] == 0
+    assert full.report["footprint"]["footprint_px_median_used"] == fp["footprint_px_median"]
     assert full.cache.voxel_rays.max() >= W * H
