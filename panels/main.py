@@ -7,6 +7,7 @@ import bpy
 from ..operators import estimate as est
 from ..operators import reconstruct, result_object, scene_reader
 from ..surfacenet_addon.errors import SurfaceNetError
+from ..surfacenet_addon.footprint import footprint_note
 
 
 class _SidebarPanel:
@@ -69,7 +70,14 @@ def _compute_summary(scene):
     ]
     if e.too_large:
         return lines, "Grid too large: use a larger voxel size"
-    return lines, ""
+    try:
+        read = read if s.volume_mode == "FRUSTA" else scene_reader.read_cameras(scene, None)
+    except SurfaceNetError:
+        return lines, ""  # the Reconstruct button reports what is wrong with the cameras
+    line, warning = footprint_note(read, (bbox[:3] + bbox[3:]) / 2, s.voxel_size)
+    if line:
+        lines.append(line)
+    return lines, warning
 
 
 class SURFACENET_PT_main(_SidebarPanel, bpy.types.Panel):

@@ -11,7 +11,8 @@ it. With the [0, W] × [0, H] pixel convention (camera.py) the scaling is exact:
 
 It also cuts the images' memory and the sampling cost by the factor squared.
 
-numpy, plus OpenCV for the resize.
+numpy, plus OpenCV for the resize (imported only there): Blender's Python imports this
+module for the panel's footprint line.
 """
 from __future__ import annotations
 
@@ -21,7 +22,8 @@ import numpy as np
 
 from .camera import Camera
 
-#: Largest voxel footprint (pixels) in the training data.
+#: Smallest and largest voxel footprint (pixels) in the training data.
+TRAINED_FOOTPRINT_MIN = 1.0
 TRAINED_FOOTPRINT_MAX = 5.0
 
 
@@ -75,3 +77,21 @@ def match_footprints(cameras: list[Camera], point: np.ndarray, voxel_size: float
         "shrink_factors": sorted({int(k) for k in factors}),
     }
     return out, summary
+
+
+def footprint_note(cameras: list[Camera], point: np.ndarray, voxel_size: float) -> tuple[str, str]:
+    """(line, warning) for the panel: how many pixels a voxel spans in the median photo and
+    whether the photos will be shrunk; a warning ("" if none) when voxels are smaller than
+    the network was trained on."""
+    fps = [f for f in (voxel_footprint(c, point, voxel_size) for c in cameras) if f > 0]
+    if not fps:
+        return "", ""
+    m = float(np.median(fps))
+    line = f"A voxel spans {m:.1f} px in the photos"
+    if m > TRAINED_FOOTPRINT_MAX:
+        line += f" (shrunk {shrink_factor(m)}× to fit)"
+    warning = ""
+    if m < TRAINED_FOOTPRINT_MIN:
+        warning = (f"Voxels are smaller than a pixel; the network was trained on "
+                   f"{TRAINED_FOOTPRINT_MIN:g}–{TRAINED_FOOTPRINT_MAX:g} px: use a larger voxel size")
+    return line, warning

@@ -69,3 +69,14 @@ def test_a_coarse_voxel_runs_on_shrunk_photos(tmp_path):
     assert full.report["footprint"]["views_shrunk"] == 0
     assert full.report["footprint"]["footprint_px_median_used"] == fp["footprint_px_median"]
     assert full.cache.voxel_rays.max() >= W * H
+
+
+def test_the_panel_note_says_the_footprint_and_warns_below_a_pixel():
+    from surfacenet_addon.footprint import footprint_note
+
+    cams = [_camera(f=100.0), _camera(f=120.0), _camera(f=400.0)]
+    line, warning = footprint_note(cams, [0, 0, 2.0], 0.1)  # 5, 6 and 20 px: median 6
+    assert line == "A voxel spans 6.0 px in the photos (shrunk 2× to fit)" and warning == ""
+    line, warning = footprint_note(cams, [0, 0, 2.0], 0.005)  # median 0.3 px
+    assert line == "A voxel spans 0.3 px in the photos" and "smaller than a pixel" in warning
+    assert footprint_note(cams, [0, 0, -2.0], 0.1) == ("", "")  # behind every camera

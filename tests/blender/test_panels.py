@@ -62,6 +62,7 @@ def test_main_panel_with_scene(empty_scene, addon, tmp_path):
     labels = [t for kind, t in log if kind == "label"]
     assert any(t.startswith("Grid 20×20×20 = 8.0 k voxels") for t in labels), labels
     assert any("cubes, 4 cameras" in t for t in labels)
+    assert any(t.startswith("A voxel spans ") and t.endswith(" px in the photos") for t in labels), labels
     assert ("operator", "surfacenet.reconstruct") in log
     for cls in (bpy.types.SURFACENET_PT_settings,):
         _draw(cls, bpy.context)
