@@ -490,16 +490,15 @@ def balanced_bce(p, label, mask, pos_weight: float = 0.96):
     return (l * w).sum(-1) / w.sum(-1).clamp_min(1e-12)
 
 
-def _stack(data):
-    return {k: torch.stack([d[k] for d in data]) for k in data[0]}
-
-
-def train_r(data, epochs: int = 300, lr: float = 3e-3, seed: int = 0, voxels: int = 4096):
+def train_r(data, epochs: int = 300, lr: float = 3e-3, seed: int = 0, voxels: int = 4096,
+            weight_decay: float = 0.0, holdout: float = 0.0):
     """Fit r on the cached per-pair predictions (voxel subsample per cube: all surface
-    voxels of the loss mask first, the rest random)."""
+    voxels of the loss mask first, the rest random). holdout > 0 keeps that fraction of the
+    cubes out of the fit and returns r at the epoch where their fused loss was lowest (early
+    stopping: r overfits a few hundred cubes); weight_decay is Adam's L2 term."""
     torch.manual_seed(seed)
     net = PairWeightNet(PairWeightConfig(dim=data[0]["ei"].shape[1]))
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
     sub = []
     for d in data:
         idx = torch.nonzero(d["mask"]).squeeze(1)
@@ -509,20 +508,34 @@ def train_r(data, epochs: int = 300, lr: float = 3e-3, seed: int = 0, voxels: in
         sub.append(torch.cat([pos, neg])[:voxels])
     n = min(len(s) for s in sub)
     sub = [s[:n] for s in sub]
-    T = _stack(data)
+    T = {k: torch.stack([d[k] for d in data]) for k in ("theta", "d", "ei", "ej")}
     probs = torch.stack([d["probs"][:, s].float() for d, s in zip(data, sub)])  # (B, K, n)
     label = torch.stack([d["label"][s] for d, s in zip(data, sub)])
     mask = torch.ones_like(label)
     cand = torch.ones(T["d"].shape, dtype=torch.bool)
+    n_fit = len(data) - int(round(holdout * len(data))) if holdout > 0 else len(data)
+    fit, held = slice(0, n_fit), slice(n_fit, len(data))
+
+    def fused_loss(rows):
+        w = cube_softmax(net(T["theta"][rows], T["d"][rows], T["ei"][rows], T["ej"][rows]), cand[rows])  # (B, K)
+        return balanced_bce((w[:, :, None] * probs[rows]).sum(1), label[rows], mask[rows]).mean()
+
+    best = (float("inf"), None, -1)
     for ep in range(epochs):
-        w = cube_softmax(net(T["theta"], T["d"], T["ei"], T["ej"]), cand)  # (B, K)
-        fused = (w[:, :, None] * probs).sum(1)
-        loss = balanced_bce(fused, label, mask).mean()
+        loss = fused_loss(fit)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if n_fit < len(data) and ep % 5 == 0:
+            with torch.no_grad():
+                h = float(fused_loss(held))
+            if h < best[0]:
+                best = (h, {k: v.clone() for k, v in net.state_dict().items()}, ep)
         if ep % 100 == 0:
-            log(f"r epoch {ep} loss {float(loss):.4f}")
+            log(f"r epoch {ep} loss {float(loss):.4f}" + (f" held-out {best[0]:.4f} (best at {best[2]})" if best[1] else ""))
+    if best[1] is not None:
+        net.load_state_dict(best[1])
+        log(f"r: early stop at epoch {best[2]} (held-out loss {best[0]:.4f})")
     return net.eval()
 
 
@@ -611,6 +624,11 @@ def main(argv=None) -> int:
     ap.add_argument("--surfacenet", default="runs/main/best.pt", help="SurfaceNet weights for r (proxy target if absent)")
     ap.add_argument("--r-cubes", type=int, default=6, help="training cubes per scene for r")
     ap.add_argument("--r-pairs", type=int, default=8, help="candidate pairs per cube for r")
+    ap.add_argument("--r-weight-decay", type=float, default=0.0, help="Adam's L2 term for r")
+    ap.add_argument("--r-holdout", type=float, default=0.0,
+                    help="fraction of r's training cubes kept out for early stopping (0: fixed 300 epochs)")
+    ap.add_argument("--r-data", default=None, metavar="FILE",
+                    help="keep r's training and test cubes (with SurfaceNet's predictions) here, and reuse them")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--scene-cache", default=None, help="folder keeping the renders between runs")
     ap.add_argument("--resume", action="store_true", help="continue the embedding from OUT.embedding.ckpt")
@@ -680,10 +698,16 @@ def main(argv=None) -> int:
     t0 = time.time()
     gen = torch.Generator().manual_seed(11)
     n_train = max(1, len(scenes) * 3 // 4)
-    train_data = r_dataset(net, scenes[:n_train], a.r_cubes, a.r_pairs, surfacenet, runtime, gen)
-    test_data = r_dataset(net, val + scenes[n_train:], a.r_cubes, a.r_pairs, surfacenet, runtime, gen)
+    if a.r_data and os.path.exists(a.r_data):
+        blob = torch.load(a.r_data, weights_only=True)
+        train_data, test_data, target = blob["train"], blob["test"], blob["target"]
+    else:
+        train_data = r_dataset(net, scenes[:n_train], a.r_cubes, a.r_pairs, surfacenet, runtime, gen)
+        test_data = r_dataset(net, val + scenes[n_train:], a.r_cubes, a.r_pairs, surfacenet, runtime, gen)
+        if a.r_data:
+            torch.save({"train": train_data, "test": test_data, "target": target}, a.r_data)
     log(f"r data: {len(train_data)} training, {len(test_data)} test cubes × {a.r_pairs} pairs in {time.time() - t0:.0f} s ({target})")
-    r_net = train_r(train_data)
+    r_net = train_r(train_data, weight_decay=a.r_weight_decay, holdout=a.r_holdout)
     report["pair_weight"] = {"target": target, "train_cubes": len(train_data), "test_cubes": len(test_data),
                              "pairs_per_cube": a.r_pairs, "f_test": compare_fusion(r_net, test_data), "f_train": compare_fusion(r_net, train_data, (3,))}
     if previous is not None:

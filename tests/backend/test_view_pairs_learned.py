@@ -239,3 +239,33 @@ def test_corrupt_or_wrong_files_give_clear_errors(tmp_path):
         load_view_pair_weights(str(tmp_path / "short.pt"))
     with pytest.raises(WeightsError, match="not found"):
         load_view_pair_weights(str(tmp_path / "missing.pt"))
+
+
+def _r_cubes(n, K=8, dim=128, voxels=512, seed=0):
+    """Cubes whose pair 0 predicts the labels and whose other pairs guess; pair 0 stands out
+    by a small patch distance d, as a pair that sees the surface does (the embeddings carry
+    nothing here, so r has to learn from d)."""
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for _ in range(n):
+        label = torch.rand(voxels, generator=g) < 0.15
+        probs = torch.rand(K, voxels, generator=g) * 0.6 + 0.2
+        probs[0] = torch.where(label, 0.9, 0.1)
+        d = torch.rand(K, generator=g) * 0.4 + 1.0
+        d[0] = 0.3
+        e = torch.zeros(K, dim)
+        out.append({"theta": torch.full((K,), 0.4), "d": d, "ei": e, "ej": e, "probs": probs.half(),
+                    "label": label, "mask": torch.ones(voxels, dtype=torch.bool)})
+    return out
+
+
+@pytest.mark.parametrize("holdout", [0.0, 0.25])
+def test_r_learns_to_weigh_the_pair_that_predicts_the_surface(holdout):
+    from surfacenet_addon.training.view_pairs_training import train_r
+
+    r = train_r(_r_cubes(40), weight_decay=1e-4, holdout=holdout)
+    test = _r_cubes(10, seed=1)
+    with torch.no_grad():
+        w = torch.stack([torch.softmax(r(c["theta"], c["d"], c["ei"], c["ej"]), 0) for c in test])
+    assert (w.argmax(1) == 0).all()
+    assert w[:, 0].mean() > 0.5
