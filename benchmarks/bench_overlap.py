@@ -1,0 +1,72 @@
+"""Does building the next batch's colored voxel cubes in a second thread, while the network
+runs the current batch, save time? 25 batches of 4 DTU scan 9 cubes (geometric pairs,
+N_v 3), the network on 2 torch threads; the prefetch thread's torch ops on 2 threads or
+pinned to 1. Prints seconds for sequential / overlapped / overlapped_1t, twice.
+
+    PYTHONPATH=. .venv-backend/bin/python benchmarks/bench_overlap.py   # needs ../shared/data/dtu_scan9
+"""
+import os
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import torch
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+from surfacenet_addon.datasets import load_dataset
+from surfacenet_addon.job import Job, Params
+from surfacenet_addon import pipeline as pl, colored_voxel_cube as cvc_mod
+from surfacenet_addon.runtime import choose_runtime, set_threads
+from surfacenet_addon.weights import load_weights
+from surfacenet_addon.inference import optimise
+from surfacenet_addon.view_pairs import PairRule
+nb = 25
+ds = load_dataset(os.path.join(ROOT, "..", "shared", "data", "dtu_scan9"), "dtu")
+job = Job(cameras=ds.cameras, bbox=ds.bbox, voxel_size=1.0, cube_size=32, params=Params(nv=3), outputs={})
+grid, origins, pairs, weights, counts = pl.plan_cubes(job, PairRule())
+set_threads(2)
+rt = choose_runtime("cpu", "auto")
+model = optimise(load_weights(None, device="cpu")[0], rt)
+images = pl._load_views(job)
+K = np.stack([c.K for c in job.cameras]); R = np.stack([c.R for c in job.cameras]); t = np.stack([c.t for c in job.cameras])
+views = cvc_mod.ViewStack(images, K, R, t)
+sel = np.arange(len(origins))[len(origins)//3:]
+def prep(a):
+    b = sel[a*4:(a+1)*4]; P = pairs[b]
+    keys = sorted({(i, int(v)) for i in range(len(b)) for v in np.unique(P[i][P[i] >= 0])}, key=lambda k: (k[1], k[0]))
+    samples = {k: i for i, k in enumerate(keys)}
+    raw, valid = cvc_mod.build_grid_cvcs(views, grid.origin, grid.voxel_size, torch.as_tensor(origins[b])[torch.tensor([k[0] for k in keys])], 32, torch.tensor([k[1] for k in keys]), subtract_mean=False)
+    cvc = cvc_mod.subtract_cube_mean(raw, valid)
+    sb, sk = np.nonzero(weights[b] > 0)
+    first = torch.tensor([samples[(i, int(P[i, k, 0]))] for i, k in zip(sb, sk)]); second = torch.tensor([samples[(i, int(P[i, k, 1]))] for i, k in zip(sb, sk)])
+    return cvc, first, second
+def net(x):
+    cvc, first, second = x
+    with torch.inference_mode(), rt.autocast():
+        for a in range(0, len(first), 8):
+            model(cvc_mod.pair_input(cvc, first[a:a+8], second[a:a+8]))
+def sequential():
+    for a in range(nb): net(prep(a))
+def overlapped():
+    with ThreadPoolExecutor(1) as ex:
+        fut = ex.submit(prep, 0)
+        for a in range(nb):
+            x = fut.result()
+            if a + 1 < nb: fut = ex.submit(prep, a + 1)
+            net(x)
+def overlapped_1t():
+    def prep1(a):
+        torch.set_num_threads(1)
+        return prep(a)
+    with ThreadPoolExecutor(1) as ex:
+        fut = ex.submit(prep1, 0)
+        for a in range(nb):
+            x = fut.result()
+            if a + 1 < nb: fut = ex.submit(prep1, a + 1)
+            net(x)
+sequential()
+for f in (sequential, overlapped, overlapped_1t, sequential, overlapped, overlapped_1t):
+    t0 = time.perf_counter(); f(); print(f.__name__, round(time.perf_counter() - t0, 2), "torch threads now", torch.get_num_threads(), flush=True)
+    set_threads(2)
