@@ -13,7 +13,7 @@ from surfacenet_addon.training.config import TrainConfig
 from surfacenet_addon.training.renderer import render
 from surfacenet_addon.training.scene_generator import SPHERE, Rig, Scene, look_at, random_rig, random_scene, sdf
 from surfacenet_addon.training.train import (
-    Trainer, balanced_bce, fused_probability, main, prf, surface_counts, train_step, trivial_baselines, validate, validation_set,
+    Trainer, balanced_bce, main, prf, surface_counts, train_step, trivial_baselines, validate, validation_set,
 )
 from surfacenet_addon.weights import load_weights
 
@@ -149,20 +149,12 @@ def test_training_lowers_the_loss_on_a_small_fixed_set():
     cfg = small_config(lr=0.05, warmup=5, steps=60, optimizer="sgd")
     batches = _fixed_batches(cfg, 2)
     tr = Trainer(cfg, None, "cpu")
-
-    def total():
-        tr.net.eval()
-        with torch.no_grad():
-            v = sum(float(balanced_bce(fused_probability(tr.net, x, tr.runtime), l, m, cfg.pos_weight)) for x, l, m in batches)
-        tr.net.train()
-        return v
-
-    before = total()
-    for step in range(40):
-        x, l, m = batches[step % 2]
-        train_step(tr.model, tr.opt, x, l, m, cfg, tr.runtime, step)
-    after = total()
-    assert after < 0.8 * before, (before, after)
+    losses = [train_step(tr.model, tr.opt, *batches[step % 2], cfg, tr.runtime, step) for step in range(40)]
+    # The loss the optimiser sees (BatchNorm on batch statistics). The eval-mode loss lags
+    # behind BatchNorm's running averages this early, and input changes of 1e-5 moved it
+    # between 0.64 and 0.89 of its start at step 40; this one stays at 0.38–0.46.
+    first, last = sum(losses[:4]) / 4, sum(losses[-10:]) / 10
+    assert last < 0.7 * first, (first, last)
 
 
 def test_checkpoint_round_trip_resumes_identically(tmp_path):
