@@ -48,25 +48,31 @@ def net(x):
         for a in range(0, len(first), 8):
             model(cvc_mod.pair_input(cvc, first[a:a+8], second[a:a+8]))
 def sequential():
-    for a in range(nb): net(prep(a))
-def overlapped():
-    with ThreadPoolExecutor(1) as ex:
-        fut = ex.submit(prep, 0)
-        for a in range(nb):
-            x = fut.result()
-            if a + 1 < nb: fut = ex.submit(prep, a + 1)
-            net(x)
-def overlapped_1t():
-    def prep1(a):
-        torch.set_num_threads(1)
+    for a in range(nb):
+        net(prep(a))
+
+
+def overlapped(prefetch_threads=None):
+    """The next batch's CVCs in a second thread (its torch ops on prefetch_threads threads,
+    None: as many as the network's) while the network runs the current one."""
+    def job(a):
+        if prefetch_threads:
+            torch.set_num_threads(prefetch_threads)  # applies to the calling thread's parallel regions
         return prep(a)
+
     with ThreadPoolExecutor(1) as ex:
-        fut = ex.submit(prep1, 0)
+        fut = ex.submit(job, 0)
         for a in range(nb):
             x = fut.result()
-            if a + 1 < nb: fut = ex.submit(prep1, a + 1)
+            if a + 1 < nb:
+                fut = ex.submit(job, a + 1)
             net(x)
+
+
 sequential()
-for f in (sequential, overlapped, overlapped_1t, sequential, overlapped, overlapped_1t):
-    t0 = time.perf_counter(); f(); print(f.__name__, round(time.perf_counter() - t0, 2), "torch threads now", torch.get_num_threads(), flush=True)
+runs = [("sequential", sequential), ("overlapped", overlapped), ("overlapped_1t", lambda: overlapped(1))]
+for name, f in runs + runs:
+    t0 = time.perf_counter()
+    f()
+    print(name, round(time.perf_counter() - t0, 2), flush=True)
     set_threads(2)
