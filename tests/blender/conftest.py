@@ -53,8 +53,14 @@ def prefs(addon):
     p = bpy.context.preferences.addons[ADDON].preferences
     saved = {k: getattr(p, k) for k in ("backend_python", "device", "cache_dir", "weights")}
     yield p
+    # A test may have disabled the add-on, which frees these preferences: writing to `p` then
+    # crashed Blender now and then. Restore on the live ones, if the add-on is still enabled
+    # (the `addon` fixture sets up a re-enabled one).
+    entry = bpy.context.preferences.addons.get(ADDON)
+    if entry is None:
+        return
     for k, v in saved.items():
-        setattr(p, k, v)
+        setattr(entry.preferences, k, v)
 
 
 @pytest.fixture
