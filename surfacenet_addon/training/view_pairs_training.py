@@ -532,7 +532,7 @@ def train_r(data, epochs: int = 300, lr: float = 3e-3, seed: int = 0, voxels: in
             if h < best[0]:
                 best = (h, {k: v.clone() for k, v in net.state_dict().items()}, ep)
         if ep % 100 == 0:
-            log(f"r epoch {ep} loss {float(loss):.4f}" + (f" held-out {best[0]:.4f} (best at {best[2]})" if best[1] else ""))
+            log(f"r epoch {ep} loss {float(loss.detach()):.4f}" + (f" held-out {best[0]:.4f} (best at {best[2]})" if best[1] else ""))
     if best[1] is not None:
         net.load_state_dict(best[1])
         log(f"r: early stop at epoch {best[2]} (held-out loss {best[0]:.4f})")
