@@ -686,7 +686,8 @@ def main(argv=None) -> int:
         rej = fit_and_calibrate_rejection(net, scenes, val, a.out, report)
 
     surfacenet, runtime, target = None, None, "visibility-proxy"
-    if a.surfacenet and os.path.exists(a.surfacenet):
+    reuse = bool(a.r_data) and os.path.exists(a.r_data)  # SurfaceNet's predictions are in it already
+    if a.surfacenet and os.path.exists(a.surfacenet) and not reuse:
         from ..runtime import choose_runtime
         from ..weights import load_weights
 
@@ -698,7 +699,7 @@ def main(argv=None) -> int:
     t0 = time.time()
     gen = torch.Generator().manual_seed(11)
     n_train = max(1, len(scenes) * 3 // 4)
-    if a.r_data and os.path.exists(a.r_data):
+    if reuse:
         blob = torch.load(a.r_data, weights_only=True)
         train_data, test_data, target = blob["train"], blob["test"], blob["target"]
     else:
