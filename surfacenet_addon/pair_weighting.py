@@ -41,6 +41,12 @@ class PairWeightConfig:
     """Embedding dimension."""
     hidden: int = 100
     """Sigmoid hidden units."""
+    temperature: float = 1.0
+    """Softmax temperature of the fusion weights. r is trained at 1; the temperature is
+    chosen afterwards on held-out cubes (view_pairs_training.calibrate_temperature). Above
+    1 the weights are flatter: the ranking of the pairs is the same, but one confident pair
+    no longer outvotes the others, which on held-out cubes fuses better (fewer surfaces
+    that a single pair puts in free space)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -71,10 +77,10 @@ class PairWeightNet(nn.Module):
         return (self.out(h1) + self.out(h2))[..., 0] / 2
 
 
-def cube_softmax(scores: torch.Tensor, candidate: torch.Tensor) -> torch.Tensor:
-    """scores, candidate: (C, Q) → (C, Q) softmax over each cube's candidates (0 elsewhere;
-    a cube without candidates gets all zeros)."""
-    s = scores.masked_fill(~candidate, float("-inf"))
+def cube_softmax(scores: torch.Tensor, candidate: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
+    """scores, candidate: (C, Q) → (C, Q) softmax of scores / temperature over each cube's
+    candidates (0 elsewhere; a cube without candidates gets all zeros)."""
+    s = (scores / temperature).masked_fill(~candidate, float("-inf"))
     w = torch.softmax(s, dim=1)
     return torch.nan_to_num(w, nan=0.0) * candidate
 
@@ -164,7 +170,11 @@ def plan_view_pairs(models: ViewPairModels, views, centers: np.ndarray, edge: fl
         keep, cnt = reject_cubes(models.rejection, d, cand)
         counts = {k: cnt[k] for k in counts}
     need_w = pairs == "learned" or fusion == "learned"
-    w = cube_softmax(pair_scores(models.pair_weight, emb, theta, d, cand, iu, ju), cand).cpu().numpy() if need_w else None
+    if need_w:
+        scores = pair_scores(models.pair_weight, emb, theta, d, cand, iu, ju)
+        w = cube_softmax(scores, cand, models.pair_weight.config.temperature).cpu().numpy()
+    else:
+        w = None
     cand_np = cand.cpu().numpy()
     if pairs == "learned":
         p, pw = top_pairs(w, cand_np, iu.cpu().numpy(), ju.cpu().numpy(), nv, V, rule.max_pairs_per_view)

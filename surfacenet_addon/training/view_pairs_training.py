@@ -27,7 +27,9 @@ SurfaceNet training never draws; held-out checks use seeds ≥ HELD_OUT_SEED):
    checkpoint, a proxy replaces the predictions: each pair's "prediction" is the visibility
    of the cube's surface voxels in both views (1 where both see it, 0.5 elsewhere on the
    surface, 0 off it), which rewards pairs without occlusion — documented in the weights'
-   meta as target "visibility-proxy".
+   meta as target "visibility-proxy". Last, the softmax temperature of the fusion weights is
+   chosen on every other held-out cube (calibrate_temperature) and the fusion figures are
+   reported on the others.
 
     nice -n 19 python -m surfacenet_addon.training.view_pairs_training OUT.pt \
         [--surfacenet runs/main/best.pt] [--minutes 8] [--scenes 40] [--r-cubes 240]
@@ -38,6 +40,7 @@ Checkpoints the embedding every minute to OUT.embedding.ckpt (resumed with --res
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -567,15 +570,36 @@ def geometric_score(angle_deg: torch.Tensor, rule: PairRule = PairRule()) -> tor
     return torch.exp(-0.5 * ((angle_deg - rule.best_angle) / rule.angle_sigma) ** 2)
 
 
+def learned_weights(r_net, temperature: float | None = None):
+    """weights_fn for fused_f: the softmax of r over a cube's K pairs, at r's configured
+    temperature unless one is given."""
+    t = r_net.config.temperature if temperature is None else temperature
+
+    def weights(d):
+        with torch.no_grad():
+            return torch.softmax(r_net(d["theta"], d["d"], d["ei"], d["ej"]) / t, 0)
+
+    return weights
+
+
+TEMPERATURES = (1.0, 1.5, 2.0, 3.0, 4.0)
+
+
+def calibrate_temperature(r_net, data, nv: int = 5, temperatures=TEMPERATURES) -> tuple[float, dict]:
+    """The softmax temperature (of `temperatures`) whose fusion of nv pairs gives the best
+    fused_f on data, and F for each. r's ranking does not depend on it, only how evenly
+    the chosen pairs are averaged."""
+    f = {t: fused_f(data, learned_weights(r_net, t), nv) for t in temperatures}
+    best = max(temperatures, key=lambda t: (f[t], -abs(t - 1.0)))
+    return best, {str(t): v for t, v in f.items()}
+
+
 def compare_fusion(r_net, data, nvs=(1, 3, 5, 6)) -> dict:
-    """F of learned (top-N_v by r, weighted), learned pairs with the plain mean, geometric
-    pairs with the plain mean, and random pairs with the plain mean."""
+    """F of learned (top-N_v by r, weighted at r's temperature), learned pairs with the plain
+    mean, geometric pairs with the plain mean, and random pairs with the plain mean."""
     gen = torch.Generator().manual_seed(0)
     rand = {id(d): torch.rand(len(d["d"]), generator=gen) for d in data}
-
-    def learned(d):
-        with torch.no_grad():
-            return torch.softmax(r_net(d["theta"], d["d"], d["ei"], d["ej"]), 0)
+    learned = learned_weights(r_net)
 
     def learned_mean(d):
         w = learned(d)
@@ -636,6 +660,9 @@ def main(argv=None) -> int:
     ap.add_argument("--embedding-from", default=None, metavar="FILE",
                     help="refit r only: keep e and the rejection model of this view-pair weights file "
                          "(e.g. the shipped one) and report its r beside the new one")
+    ap.add_argument("--keep-r", action="store_true",
+                    help="with --embedding-from and --r-data: keep that file's r as well and only choose "
+                         "its softmax temperature on the held-out cubes")
     ap.add_argument("--recalibrate", action="store_true",
                     help="only redo the cube rule's calibration (stage 2, last step) of the weights in OUT")
     a = ap.parse_args(argv)
@@ -708,11 +735,26 @@ def main(argv=None) -> int:
         if a.r_data:
             torch.save({"train": train_data, "test": test_data, "target": target}, a.r_data)
     log(f"r data: {len(train_data)} training, {len(test_data)} test cubes × {a.r_pairs} pairs in {time.time() - t0:.0f} s ({target})")
-    r_net = train_r(train_data, weight_decay=a.r_weight_decay, holdout=a.r_holdout)
-    report["pair_weight"] = {"target": target, "train_cubes": len(train_data), "test_cubes": len(test_data),
-                             "pairs_per_cube": a.r_pairs, "f_test": compare_fusion(r_net, test_data), "f_train": compare_fusion(r_net, train_data, (3,))}
-    if previous is not None:
-        report["pair_weight"]["f_test_previous_r"] = compare_fusion(previous.pair_weight, test_data)
+    if a.keep_r:
+        if previous is None or not reuse:
+            raise SystemExit("--keep-r needs --embedding-from and an existing --r-data file")
+        r_net = previous.pair_weight
+        report["pair_weight"] = {k: v for k, v in previous.meta.get("pair_weight", {}).items() if not k.startswith("temperature")}
+    else:
+        r_net = train_r(train_data, weight_decay=a.r_weight_decay, holdout=a.r_holdout)
+        report["pair_weight"] = {"target": target, "train_cubes": len(train_data), "test_cubes": len(test_data),
+                                 "pairs_per_cube": a.r_pairs, "f_train": compare_fusion(r_net, train_data, (3,))}
+    # The temperature is chosen on half the held-out cubes; the figures come from the other half.
+    calib, held = test_data[0::2], test_data[1::2]
+    r_net.config = dataclasses.replace(r_net.config, temperature=1.0)
+    f_t1 = compare_fusion(r_net, held)
+    best_t, f_by_t = calibrate_temperature(r_net, calib)
+    r_net.config = dataclasses.replace(r_net.config, temperature=best_t)
+    report["pair_weight"].update({"temperature": best_t, "temperature_f_calibration_nv5": f_by_t,
+                                  "temperature_target": target, "f_test_half": compare_fusion(r_net, held),
+                                  "f_test_half_temperature_1": f_t1})
+    if previous is not None and not a.keep_r:
+        report["pair_weight"]["f_test_previous_r"] = compare_fusion(previous.pair_weight, held)
     log(f"r: {json.dumps(report['pair_weight'])}")
 
     report["seconds"] = round(time.time() - t_all, 1)

@@ -269,3 +269,55 @@ def test_r_learns_to_weigh_the_pair_that_predicts_the_surface(holdout):
         w = torch.stack([torch.softmax(r(c["theta"], c["d"], c["ei"], c["ej"]), 0) for c in test])
     assert (w.argmax(1) == 0).all()
     assert w[:, 0].mean() > 0.5
+
+
+def test_temperature_flattens_the_weights_but_keeps_their_order():
+    g = torch.Generator().manual_seed(3)
+    scores = torch.randn(20, 15, generator=g) * 3
+    cand = torch.rand(20, 15, generator=g) < 0.6
+    w1, w2 = cube_softmax(scores, cand), cube_softmax(scores, cand, temperature=2.0)
+    torch.testing.assert_close(w2.sum(1)[cand.any(1)], torch.ones(int(cand.any(1).sum())))
+    def order(w):  # candidates by decreasing weight, then the others in index order
+        return torch.argsort(torch.where(cand, -w, float("inf")), dim=1, stable=True)
+
+    assert torch.equal(order(w1), order(w2))
+    top = cand.sum(1) > 1
+    assert torch.all(w2.max(1).values[top] < w1.max(1).values[top])
+
+
+def _cubes_with_a_dominant_pair(net, n, top_is_right, K=6, seed=0):
+    """32³ cubes with a plane of surface, on which r (net) puts one pair far ahead. The pairs
+    see the plane (0.8 on it, 0.2 off). The pairs that are not trusted also fire (0.95) on a
+    third of the voxels far from it, as a pair that mistakes free space for surface: the
+    others when top_is_right, else the top pair."""
+    g = torch.Generator().manual_seed(seed)
+    z = torch.arange(32).view(32, 1, 1).expand(32, 32, 32).reshape(-1)
+    label, far = (z == 16) | (z == 17), z < 10
+    out = []
+    for _ in range(n):
+        theta, d = torch.rand(K, generator=g), torch.rand(K, generator=g)
+        ei, ej = torch.nn.functional.normalize(torch.randn(2, K, 128, generator=g), dim=-1)
+        with torch.no_grad():
+            top = int(net(theta, d, ei, ej).argmax())
+        probs = torch.where(label, 0.8, 0.2).repeat(K, 1)
+        wrong = [k for k in range(K) if k != top] if top_is_right else [top]
+        ghost = far & (torch.rand(len(wrong), z.numel(), generator=g) < 0.33)
+        probs[wrong] = torch.where(ghost, 0.95, probs[wrong])
+        out.append({"theta": theta, "d": d, "ei": ei, "ej": ej, "probs": probs.half(), "label": label,
+                    "mask": torch.ones(z.numel(), dtype=torch.bool)})
+    return out
+
+
+def test_calibrated_temperature_follows_whether_the_top_pair_can_be_trusted():
+    from surfacenet_addon.training.view_pairs_training import calibrate_temperature
+
+    net = PairWeightNet()
+    with torch.no_grad():  # r ≈ 10 sigmoid(5 − 10 d): at temperature 1 the pair of smallest d takes most weight
+        net.hidden.weight.zero_()
+        net.hidden.weight[:, 1] = -10.0
+        net.hidden.bias.fill_(5.0)
+        net.out.weight.fill_(0.1)
+    t_wrong, f_wrong = calibrate_temperature(net, _cubes_with_a_dominant_pair(net, 6, top_is_right=False), nv=5)
+    assert t_wrong > 1.0 and f_wrong[str(t_wrong)] > f_wrong["1.0"] + 0.05
+    t_right, f_right = calibrate_temperature(net, _cubes_with_a_dominant_pair(net, 6, top_is_right=True), nv=5)
+    assert t_right == 1.0 and f_right["1.0"] > f_right["4.0"]
