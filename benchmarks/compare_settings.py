@@ -6,17 +6,22 @@ the photos as used, and the select stage's and the run's seconds per scene and s
     OMP_WAIT_POLICY=PASSIVE PYTHONPATH=. .venv-backend/bin/python benchmarks/compare_settings.py \
         spread-views [--scenes runs/cycles_val] [--threads 1]
     ... compare_settings.py footprint --scenes runs/cycles_hires
+    ... compare_settings.py temperature
 
 spread-views: the learned selection embedding every usable view of a cube, against at most
 16 views spread over its directions (view_pairs.spread_views, the default).
 footprint: the photos at full resolution (--full-resolution), against shrunk to the voxel
 footprint the network was trained on (footprint.py, the default).
+temperature: the learned fusion's softmax at temperature 1 (the paper's), against the
+temperature shipped in weights/view_pairs.pt (chosen on held-out generated cubes).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
+import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -35,7 +40,20 @@ SETTINGS = {
                      ("16 spread", {"pair_rule": PairRule()})],
     "footprint": [("full resolution", {"match_footprint": False}),
                   ("shrunk to fit", {"match_footprint": True})],
+    "temperature": [("softmax T = 1", lambda: {"view_pair_weights": _view_pairs_at_temperature(1.0)}),
+                    ("shipped T", {})],
 }
+
+
+def _view_pairs_at_temperature(t: float) -> str:
+    """A copy of the shipped view-pair weights whose fusion softmax runs at temperature t."""
+    from surfacenet_addon.view_embedding import load_view_pair_weights, save_view_pair_weights
+
+    models = load_view_pair_weights()
+    models.pair_weight.config = dataclasses.replace(models.pair_weight.config, temperature=t)
+    path = os.path.join(tempfile.mkdtemp(prefix="surfacenet_compare_"), f"view_pairs_t{t:g}.pt")
+    save_view_pair_weights(path, models)
+    return path
 
 
 def main() -> int:
@@ -46,10 +64,11 @@ def main() -> int:
     a = ap.parse_args()
     print(f"{'scene':10} {'setting':16} {'F@1vox':>7} {'acc mean':>8} {'acc med':>7} {'compl mean':>10} "
           f"{'compl med':>9} {'px/voxel':>8} {'select s':>8} {'total s':>7}")
+    settings = [(label, opts() if callable(opts) else opts) for label, opts in SETTINGS[a.compare]]
     for scene in find_scenes(a.scenes):
         job = load_job(os.path.join(scene, "job.json"))
         ref = Reference(load_reference(os.path.join(scene, "reference.npy")), job.voxel_size)
-        for label, opts in SETTINGS[a.compare]:
+        for label, opts in settings:
             t0 = time.perf_counter()
             rec = reconstruct(job, RunOptions(threads=a.threads, **opts))
             r = measure(rec.surface.points, ref)

@@ -205,7 +205,8 @@ def plan_job_pairs(cameras, views, grid, origins: np.ndarray, s: int, nv: int, g
     file is absent, the geometric rule, the plain mean and no rejection are used (with a
     log line); a named file that does not load raises WeightsError.
     Returns a PairPlan; counts hold pairs, fusion, rejection, cubes_rejected,
-    rejected_dissimilar, rejected_few_pairs, candidate_pairs_median, seconds.
+    rejected_dissimilar, rejected_few_pairs, rejection_n_min, fusion_temperature (None for
+    the plain mean), candidate_pairs_median, seconds.
     """
     from .view_embedding import default_view_pair_weights, load_view_pair_weights
     from .view_pairs import cube_test_points, pair_angles, view_coverage
@@ -247,6 +248,7 @@ def plan_job_pairs(cameras, views, grid, origins: np.ndarray, s: int, nv: int, g
     counts = {
         **wanted, **counts,
         "rejection_n_min": int(models.rejection.n_min),
+        "fusion_temperature": float(models.pair_weight.config.temperature) if fusion == "learned" else None,
         "candidate_pairs_median": float(np.median(n_cand)) if C else 0.0,
         "seconds": round(time.perf_counter() - t0, 3),
     }

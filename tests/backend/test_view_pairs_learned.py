@@ -1,5 +1,6 @@
 """Learned view selection (paper sec. 4.1 and 5): the triplet embedding, the pair weights'
 softmax, early rejection on a small generated scene, and the weights file."""
+import dataclasses
 import os
 
 import numpy as np
@@ -149,6 +150,16 @@ def test_plan_has_select_pairs_format_and_geometric_mean_is_the_rule(scene):
     same = plan_job_pairs(cams, views, grid, origins, s, nv, (gp, gw), "geometric", "mean", rejection=False)
     np.testing.assert_array_equal(same.pairs, gp)
     np.testing.assert_array_equal(same.weights, gw)
+    # A temperature above 1 keeps the learned pairs and flattens their weights.
+    sharp = plan_view_pairs(models, views, pts[:, -1], s * grid.voxel_size, cov, ang, nv, PairRule(), "learned",
+                            "learned", rejection=False, geometric=(gp, gw))
+    models.pair_weight.config = dataclasses.replace(models.pair_weight.config, temperature=3.0)
+    flat = plan_view_pairs(models, views, pts[:, -1], s * grid.voxel_size, cov, ang, nv, PairRule(), "learned",
+                           "learned", rejection=False, geometric=(gp, gw))
+    np.testing.assert_array_equal(flat.pairs, sharp.pairs)
+    share = lambda w: w[:, 0] / np.maximum(w.sum(1), 1e-12)  # noqa: E731
+    used = (sharp.pairs[:, 1, 0] >= 0) & (sharp.weights[:, 0] > sharp.weights[:, -1] + 1e-6)
+    assert used.any() and np.all(share(flat.weights)[used] < share(sharp.weights)[used])
 
 
 # ---------------------------------------------------------------------------------------------
