@@ -37,6 +37,10 @@ class TrainConfig:
     lr_hours: float = 0.0
     """> 0: run the cosine schedule over this many training hours instead of `steps`, and
     stop when they are spent (steps is then only a cap)."""
+    lr_start_hours: float = 0.0
+    """With lr_hours: the training hours at which the cosine starts (from lr). A resumed run
+    that sets it to the hours already spent gets a whole cosine of its own (a warm restart
+    from the peak) however short it is, e.g. a few minutes on a GPU."""
     warmup: int = 100
     """Linear warm-up steps."""
     momentum: float = 0.9

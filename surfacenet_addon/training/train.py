@@ -212,9 +212,11 @@ def _best_constant(label, mask, a) -> float:
 
 def schedule_progress(cfg: TrainConfig, step: int, hours: float = 0.0) -> float:
     """Fraction of the cosine schedule done: by steps, or by training hours when
-    cfg.lr_hours > 0 (for a run that must end at a wall-clock deadline)."""
+    cfg.lr_hours > 0 (for a run that must end at a wall-clock deadline), counted from
+    cfg.lr_start_hours."""
     if cfg.lr_hours > 0:
-        return min(1.0, hours / cfg.lr_hours)
+        span = cfg.lr_hours - cfg.lr_start_hours
+        return min(1.0, max(0.0, hours - cfg.lr_start_hours) / span) if span > 0 else 1.0
     return min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
 
 

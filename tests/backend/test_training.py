@@ -219,3 +219,18 @@ def test_a_small_surfacenet_learns_to_beat_trivial_predictors():
     m = validate(tr.net, val, cfg, tr.runtime)
     assert m["val_f"] > base["all_surface"]["f"] + 0.08, (m, base)
     assert m["val_loss"] < base["best_constant_loss"], (m, base)
+
+
+def test_cosine_by_hours_can_start_where_a_resumed_run_stands():
+    from surfacenet_addon.training.train import learning_rate
+
+    cfg = TrainConfig(lr=1e-3, lr_min_ratio=0.05, lr_hours=4.0, warmup=0)
+    assert learning_rate(cfg, 5000, 0.0) == pytest.approx(1e-3)
+    assert learning_rate(cfg, 5000, 2.0) == pytest.approx(1e-3 * (0.05 + 0.95 * 0.5))
+    assert learning_rate(cfg, 5000, 4.0) == pytest.approx(5e-5)
+    # A short sitting after 6.5 h: a whole cosine of its own over the next 0.1 h.
+    again = TrainConfig(lr=3e-4, lr_min_ratio=0.05, lr_hours=6.6, lr_start_hours=6.5, warmup=0)
+    assert learning_rate(again, 9000, 6.5) == pytest.approx(3e-4)
+    assert learning_rate(again, 9000, 6.55) == pytest.approx(3e-4 * (0.05 + 0.95 * 0.5))
+    assert learning_rate(again, 9000, 6.6) == pytest.approx(1.5e-5)
+    assert learning_rate(again, 9000, 7.0) == pytest.approx(1.5e-5)
