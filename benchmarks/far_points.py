@@ -89,7 +89,7 @@ def main() -> int:
         n_far = int(far.sum())
         print(f"{name:10} {len(pts):7d} {n_far:6d} {100 * n_far / max(len(pts), 1):5.1f}% "
               f"{100 * free.mean() if n_far else 0:12.0f}% {100 * behind.mean() if n_far else 0:6.0f}% "
-              f"{100 * (1 - free.mean() - behind.mean()) if n_far else 0:5.0f}%  "
+              f"{100 * max(0.0, 1 - free.mean() - behind.mean()) if n_far else 0:5.0f}%  "
               f"{dist[far].sum() / max(dist.sum(), 1e-12):.2f}", flush=True)
     return 0
 
