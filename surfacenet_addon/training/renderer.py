@@ -137,10 +137,28 @@ def albedo(scene: Scene, p: torch.Tensor, prim: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def background(d: torch.Tensor, seed: int) -> torch.Tensor:
-    """Colour of rays that hit nothing: a noisy sky gradient. d: (N, 3) → (N, 3)."""
+def background(d: torch.Tensor, seed: int, plain_p: float = 0.0) -> torch.Tensor:
+    """Colour of rays that hit nothing. d: (N, 3) → (N, 3).
+
+    Mostly a noisy sky gradient. With probability plain_p (drawn from seed, so every view of
+    a scene agrees) one flat colour instead — dark, grey or tinted — as behind a studio
+    capture (Middlebury's black cloth) or under Blender's default uniform world. A flat
+    backdrop looks the same from every view, so the network has to learn that agreeing
+    untextured colour is no evidence of a surface; the noisy sky never teaches that.
+    """
     g = torch.Generator().manual_seed(seed + 99)
     top, bot = torch.rand(3, generator=g).to(d), torch.rand(3, generator=g).to(d)
+    if plain_p > 0:
+        gp = torch.Generator().manual_seed(seed + 101)
+        u = torch.rand(3, generator=gp)
+        if float(u[0]) < plain_p:
+            if float(u[1]) < 1 / 3:
+                c = torch.full((3,), 0.08 * float(u[2]))  # near black
+            elif float(u[1]) < 2 / 3:
+                c = torch.full((3,), 0.25 + 0.7 * float(u[2]))  # grey to white
+            else:
+                c = 0.2 + 0.75 * torch.rand(3, generator=gp)  # tinted
+            return c.to(d).expand(d.shape[0], 3).clone()
     w = (0.5 + 0.5 * d[:, 2:3]).clamp(0, 1)
     n = fbm(d * 4.0, seed + 5, 3)[:, None]
     return (bot + (top - bot) * w) * (0.7 + 0.6 * n)
@@ -149,8 +167,9 @@ def background(d: torch.Tensor, seed: int) -> torch.Tensor:
 # ---------------------------------------------------------------------------------------------
 
 
-def render(scene: Scene, rig: Rig, seed: int = 0, noise_sigma: float | None = None) -> Renders:
-    """Render every view of rig. Lighting, exposure and noise are drawn from seed."""
+def render(scene: Scene, rig: Rig, seed: int = 0, noise_sigma: float | None = None, plain_background_p: float = 0.0) -> Renders:
+    """Render every view of rig. Lighting, exposure and noise are drawn from seed; the
+    backdrop is flat with probability plain_background_p (see `background`)."""
     dev = scene.device
     gen = torch.Generator().manual_seed(int(seed) * 104729 + 3)
     V, H, W = len(rig), rig.height, rig.width
@@ -158,7 +177,7 @@ def render(scene: Scene, rig: Rig, seed: int = 0, noise_sigma: float | None = No
     o, d, zdir = o.reshape(-1, 3), d.reshape(-1, 3), zdir.reshape(-1)
     t = sphere_trace(scene, o, d)
     hit = torch.isfinite(t)
-    col = background(d, scene.seed)
+    col = background(d, scene.seed, plain_background_p)
 
     el = math.radians(20 + 60 * float(torch.rand((), generator=gen)))
     az = 2 * math.pi * float(torch.rand((), generator=gen))

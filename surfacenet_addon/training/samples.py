@@ -69,6 +69,9 @@ class SampleConfig:
     """Views rendered per scene (a random subset of the rig)."""
     image_sizes: tuple = ((128, 128), (144, 144), (176, 132), (160, 120))
     """Render sizes (W, H) to draw from."""
+    plain_background_p: float = 0.0
+    """Fraction of scenes rendered against one flat backdrop colour instead of the noisy sky
+    (renderer.background)."""
 
 
 @dataclass
@@ -84,12 +87,13 @@ def make_scene(seed: int, cfg: SampleConfig, device="cpu") -> RenderedScene:
     """Generate and render scene `seed` (a pure function of seed)."""
     scene = random_scene(seed, device=device)
     rig = random_rig(seed, max_views=cfg.max_views, sizes=cfg.image_sizes)
-    return render_scene(scene, rig, seed)
+    return render_scene(scene, rig, seed, plain_background_p=cfg.plain_background_p)
 
 
-def render_scene(scene: Scene, rig: Rig, seed: int = 0, noise_sigma: float | None = None) -> RenderedScene:
+def render_scene(scene: Scene, rig: Rig, seed: int = 0, noise_sigma: float | None = None,
+                 plain_background_p: float = 0.0) -> RenderedScene:
     """Render a given scene from a given rig (lighting and noise drawn from seed)."""
-    r = render(scene, rig, seed, noise_sigma)
+    r = render(scene, rig, seed, noise_sigma, plain_background_p)
     # max over the finite depths of each 3×3 neighbourhood (no hit anywhere near: 1e6), so
     # grazing surfaces stay visible but the background never leaks through a silhouette
     fin = torch.isfinite(r.depth)

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 
 from ..runtime import choose_runtime
 from ..surfacenet import SurfaceNet, SurfaceNetConfig
-from ..weights import save_weights
+from ..weights import load_weights, save_weights
 from .config import TrainConfig
 from .samples import RenderedScene, SampleConfig, augmented_views, cube_inputs, make_batch, make_scene, sample_cube
 
@@ -295,6 +295,14 @@ class Trainer:
         self.step, self.samples, self.elapsed, self.best_f = st["step"], st["samples"], st["elapsed_s"], st["best_f"]
         torch.set_rng_state(st["torch_rng"])
 
+    def init_from_weights(self, path: str) -> None:
+        """Start from a weights file's network (same width), e.g. to fine-tune the shipped
+        SurfaceNet on a changed data mix; the optimiser and the schedule start afresh."""
+        net, _meta = load_weights(path)
+        if net.config.width != self.cfg.width:
+            raise ValueError(f"{path} has width {net.config.width}, the run {self.cfg.width}")
+        self.net.load_state_dict({k: v.float() for k, v in net.state_dict().items()})
+
     # one step ----------------------------------------------------------------------------
     def next_batch(self):
         pool = self.pool.at(self.step)
@@ -386,6 +394,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--config", help="JSON file of TrainConfig fields (defaults otherwise)")
     ap.add_argument("--out", required=True, help="run directory (checkpoints, metrics, best.pt)")
     ap.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt if it exists")
+    ap.add_argument("--init", metavar="WEIGHTS", help="fine-tune: start a new run (step 0, fresh optimiser) from these "
+                    "SurfaceNet weights (weights.save_weights), e.g. the shipped ones; ignored when resuming")
     ap.add_argument("--steps", type=int, help="total steps (overrides the config)")
     ap.add_argument("--width", type=float, help="network width multiplier (overrides the config)")
     ap.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
@@ -445,6 +455,9 @@ def main(argv: list[str]) -> int:
     if args.resume and os.path.exists(ckpt):
         trainer.load(ckpt)
         log(f"resumed from {ckpt} at step {trainer.step}")
+    elif args.init:
+        trainer.init_from_weights(args.init)
+        log(f"initialised from {args.init}")
     if rank == 0:
         with open(cfg_path, "w") as f:
             json.dump(cfg.to_dict(), f, indent=1)

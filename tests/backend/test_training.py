@@ -174,6 +174,33 @@ def test_checkpoint_round_trip_resumes_identically(tmp_path):
         assert torch.allclose(pa.float(), pb.float(), atol=1e-6), k
 
 
+def test_init_from_weights_starts_a_fresh_run_from_that_network(tmp_path):
+    cfg = small_config(batch=2, steps=10)
+    a = Trainer(cfg, None, "cpu")
+    a.step_once()
+    from surfacenet_addon.weights import save_weights
+    path = str(tmp_path / "w.pt")
+    save_weights(path, a.net, half=False)
+    b = Trainer(cfg, None, "cpu")
+    b.init_from_weights(path)
+    assert b.step == 0
+    for (k, pa), pb in zip(a.net.state_dict().items(), b.net.state_dict().values()):
+        assert torch.equal(pa.float(), pb.float()), k
+    with pytest.raises(ValueError, match="width"):
+        Trainer(small_config(width=0.5), None, "cpu").init_from_weights(path)
+
+
+def test_plain_backdrop_is_one_colour_per_view_and_the_sky_is_not():
+    scene, rig = sphere_scene(0.4), ring_rig(3, W=48, H=48)
+    for p, flat in ((1.0, True), (0.0, False)):
+        r = render(scene, rig, seed=3, noise_sigma=0.0, plain_background_p=p)
+        bg = ~torch.isfinite(r.depth)
+        assert bg.sum() > 100
+        for v in range(len(rig)):
+            spread = r.images[v][bg[v]].float().std(0).max()
+            assert (spread < 0.6) == flat, (p, v, spread)
+
+
 def _free_port():
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
