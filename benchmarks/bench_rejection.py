@@ -106,7 +106,12 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1: best on a shared CPU)")
     ap.add_argument("--skip-network", action="store_true", help="rejection figures only")
     ap.add_argument("--scene-dirs", nargs="*", default=None,
-                    help="use these already written scenes (synthetic_scene folders) instead of rendering new ones")
+                    help="use these already written scenes (synthetic_scene or cycles_scenes folders) instead of rendering "
+                         "new ones; --box-scale then scales each job's box about its centre")
+    ap.add_argument("--references", nargs="*", default=None,
+                    help="with --scene-dirs: a reference .npy per scene instead of its reference.npy (which covers the "
+                         "scene's own box only: a scaled box needs one that covers it, e.g. the rejection study's "
+                         "runs/rejection_study/SCENE_visible_x3.npy)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     import torch
@@ -120,15 +125,20 @@ def main(argv=None) -> int:
     out = {"args": {k: v for k, v in vars(a).items()}, "surfacenet_weights": weights, "scenes": []}
     tot = {}
     todo = [(None, d) for d in a.scene_dirs] if a.scene_dirs else [(SEED0 + i, os.path.join(tmp, f"scene{SEED0 + i}")) for i in range(a.scenes)]
-    for seed, path in todo:
+    if a.references and len(a.references) != len(todo):
+        ap.error("--references needs one file per --scene-dirs entry")
+    for i, (seed, path) in enumerate(todo):
+        b = a.box_scale
         if seed is not None:
-            b = a.box_scale
             write_scene(path, seed=seed, n_views=a.views, size=tuple(a.size), voxel_size=a.voxel_size,
                         bbox=(-1.3 * b, -1.3 * b, -0.1, 1.3 * b, 1.3 * b, 1.3 * b))
-        seed = seed if seed is not None else os.path.basename(path)
         job = load_job(path)
+        if seed is None and b != 1.0:
+            lo, hi = np.asarray(job.bbox[:3], float), np.asarray(job.bbox[3:], float)
+            job.bbox = np.concatenate([(lo + hi) / 2 - (hi - lo) / 2 * b, (lo + hi) / 2 + (hi - lo) / 2 * b])
+        seed = seed if seed is not None else os.path.basename(path)
         job.params.nv = 6
-        ref = np.load(os.path.join(path, "reference.npy"))
+        ref = np.load(a.references[i] if a.references else os.path.join(path, "reference.npy"))
         rs = rejection_stats(job, ref, a.view_pair_weights)
         for k, v in rs.items():
             tot[k] = tot.get(k, 0) + v

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from .rejection import reject_cubes
+from .rejection import informative_pairs, reject_cubes
 from .view_embedding import ViewPairModels, cube_view_embeddings
 from .view_pairs import PairRule, greedy_pairs, spread_views
 
@@ -162,12 +162,13 @@ def plan_view_pairs(models: ViewPairModels, views, centers: np.ndarray, edge: fl
     ang = torch.as_tensor(angles, device=dev)
     usable = torch.as_tensor(spread_views(coverage >= rule.min_coverage, coverage, angles, rule.max_learned_views), device=dev)
     cand, theta, iu, ju = candidate_pairs(cov, ang, rule, usable)
-    emb, _ = cube_view_embeddings(models.embedding, views, torch.as_tensor(centers), edge, usable)
+    emb, _, contrast = cube_view_embeddings(models.embedding, views, torch.as_tensor(centers), edge, usable)
     d = (emb[:, iu] - emb[:, ju]).norm(dim=-1)  # (C, Q)
     keep = np.ones(C, bool)
-    counts = {"cubes_rejected": 0, "rejected_dissimilar": 0, "rejected_few_pairs": 0}
+    counts = {"cubes_rejected": 0, "rejected_dissimilar": 0, "rejected_few_pairs": 0, "rejected_flat": 0}
     if rejection:
-        keep, cnt = reject_cubes(models.rejection, d, cand)
+        informative = informative_pairs(models.rejection, contrast, iu, ju)
+        keep, cnt = reject_cubes(models.rejection, d, cand, informative=informative)
         counts = {k: cnt[k] for k in counts}
     need_w = pairs == "learned" or fusion == "learned"
     if need_w:
@@ -205,7 +206,8 @@ def plan_job_pairs(cameras, views, grid, origins: np.ndarray, s: int, nv: int, g
     file is absent, the geometric rule, the plain mean and no rejection are used (with a
     log line); a named file that does not load raises WeightsError.
     Returns a PairPlan; counts hold pairs, fusion, rejection, cubes_rejected,
-    rejected_dissimilar, rejected_few_pairs, rejection_n_min, fusion_temperature (None for
+    rejected_dissimilar, rejected_few_pairs, rejected_flat (of the rejected: no pair with
+    contrast in both patches), rejection_n_min, fusion_temperature (None for
     the plain mean), candidate_pairs_median, seconds.
     """
     from .view_embedding import default_view_pair_weights, load_view_pair_weights
@@ -232,7 +234,7 @@ def plan_job_pairs(cameras, views, grid, origins: np.ndarray, s: int, nv: int, g
     out_w = np.zeros((C, nv), np.float32)
     keep = np.ones(C, bool)
     n_cand = np.zeros(C, np.int64)
-    counts = {"cubes_rejected": 0, "rejected_dissimilar": 0, "rejected_few_pairs": 0}
+    counts = {"cubes_rejected": 0, "rejected_dissimilar": 0, "rejected_few_pairs": 0, "rejected_flat": 0}
     edge = s * grid.voxel_size
     for a in range(0, C, chunk):
         sl = slice(a, min(a + chunk, C))
@@ -248,12 +250,14 @@ def plan_job_pairs(cameras, views, grid, origins: np.ndarray, s: int, nv: int, g
     counts = {
         **wanted, **counts,
         "rejection_n_min": int(models.rejection.n_min),
+        "rejection_min_pair_contrast": float(models.rejection.min_pair_contrast),
         "fusion_temperature": float(models.pair_weight.config.temperature) if fusion == "learned" else None,
         "candidate_pairs_median": float(np.median(n_cand)) if C else 0.0,
         "seconds": round(time.perf_counter() - t0, 3),
     }
     log(f"view pairs: {pairs}, fusion {fusion}; early rejection "
-        + (f"skipped {counts['cubes_rejected']} of {C} cubes" if rejection else "off"))
+        + (f"skipped {counts['cubes_rejected']} of {C} cubes ({counts['rejected_flat']} seen only as flat patches)"
+           if rejection else "off"))
     return PairPlan(out_p, out_w, keep, counts)
 
 

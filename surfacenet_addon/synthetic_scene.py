@@ -59,9 +59,10 @@ def reference_points(depth: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndar
 
 
 def write_scene(out_dir: str, seed: int = HELD_OUT_SEED_BASE + 1, n_views: int = 24, size=(160, 120),
-                voxel_size: float = 0.03, bbox=(-1.3, -1.3, -0.1, 1.3, 1.3, 1.3)) -> Job:
+                voxel_size: float = 0.03, bbox=(-1.3, -1.3, -0.1, 1.3, 1.3, 1.3), flat_backdrop: bool = False) -> Job:
     """Render scene `seed` from a ring of n_views cameras into out_dir (images/, job.json,
-    reference.npy) and return the job."""
+    reference.npy) and return the job. flat_backdrop: one uniform colour behind the scene
+    instead of the noisy sky (training.renderer.background)."""
     import cv2
 
     from .training.renderer import render
@@ -70,7 +71,7 @@ def write_scene(out_dir: str, seed: int = HELD_OUT_SEED_BASE + 1, n_views: int =
     os.makedirs(os.path.join(out_dir, "images"), exist_ok=True)
     scene = random_scene(seed)
     rig = ring_rig(n_views, size)
-    renders = render(scene, rig, seed=seed, noise_sigma=0.005)
+    renders = render(scene, rig, seed=seed, noise_sigma=0.005, plain_background_p=1.0 if flat_backdrop else 0.0)
     K, R, t = rig.K.numpy(), rig.R.numpy(), rig.t.numpy()
     cams = []
     for v in range(n_views):

@@ -200,6 +200,17 @@ def normalise_patches(raw: torch.Tensor, mask: torch.Tensor, min_contrast: float
     return torch.cat([x, mask], 1)
 
 
+def patch_contrast(x: torch.Tensor, min_contrast: float) -> torch.Tensor:
+    """x: (N, 4, P, P) normalised patches → (N,) RMS contrast of the raw colours.
+
+    Exact below min_contrast (where normalise_patches divided by min_contrast); at or above
+    it, min_contrast is returned (the patch was scaled to unit RMS, so more is not known)."""
+    mask = x[:, 3:4]
+    cnt = mask.sum((1, 2, 3)).clamp_min(1)
+    rms = torch.sqrt((x[:, :3] ** 2).sum((1, 2, 3)) / (3 * cnt))
+    return rms.clamp(max=1.0) * min_contrast
+
+
 @torch.no_grad()
 def embed(net: ViewEmbedding, x: torch.Tensor, batch: int = 1024) -> torch.Tensor:
     """x: (N, 4, P, P) patches → (N, dim) embeddings, in batches (eval mode)."""
@@ -215,13 +226,16 @@ def cube_view_embeddings(net: ViewEmbedding, views, centers: torch.Tensor, edge:
     """Embeddings of every usable (cube, view).
 
     centers: (C, 3) world cube centres; edge: cube edge length (s · voxel); usable: (C, V)
-    bool. Returns emb (C, V, dim) float32 (0 where not usable) and in_front (C, V) bool.
+    bool. Returns emb (C, V, dim) float32 (0 where not usable), in_front (C, V) bool and
+    contrast (C, V) float32, each patch's raw RMS contrast up to the patch config's
+    min_contrast (patch_contrast; 0 where not usable).
     """
     sampler = PatchSampler(views, net.config.patch)
     C, V = usable.shape
     dev = views.device
     emb = torch.zeros(C, V, net.config.dim, device=dev)
     front = torch.zeros(C, V, dtype=torch.bool, device=dev)
+    contrast = torch.zeros(C, V, device=dev)
     cc, vv = usable.nonzero(as_tuple=True)
     centers = torch.as_tensor(centers, dtype=torch.float64, device=dev)
     for a in range(0, len(cc), chunk):
@@ -229,7 +243,8 @@ def cube_view_embeddings(net: ViewEmbedding, views, centers: torch.Tensor, edge:
         x, ok = sampler.patches(centers[c], v, edge)
         emb[c, v] = embed(net, x)
         front[c, v] = ok
-    return emb, front
+        contrast[c, v] = patch_contrast(x, net.config.patch.min_contrast)
+    return emb, front, contrast
 
 
 # ---------------------------------------------------------------------------------------------

@@ -42,7 +42,7 @@ for sc in sys.argv[1:]:
             pts = cube_test_points(origins[sl], grid.origin, grid.voxel_size, s)
             cov = torch.as_tensor(view_coverage(pts, K, R, t, sizes)); ang = torch.as_tensor(pair_angles(pts[:, -1], cc))
             cand, theta, iu, ju = candidate_pairs(cov, ang, rule)
-            emb, _ = cube_view_embeddings(models.embedding, views, torch.as_tensor(pts[:, -1]), s * grid.voxel_size, cov >= rule.min_coverage)
+            emb, _, _ = cube_view_embeddings(models.embedding, views, torch.as_tensor(pts[:, -1]), s * grid.voxel_size, cov >= rule.min_coverage)
             ds.append((emb[:, iu] - emb[:, ju]).norm(dim=-1).numpy().astype(np.float16)); cs.append(cand.numpy())
         key = f"{sc}_x{f:g}"
         out[key + "_d"] = np.concatenate(ds); out[key + "_cand"] = np.concatenate(cs); out[key + "_gt"] = gt

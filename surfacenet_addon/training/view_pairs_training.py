@@ -351,7 +351,7 @@ def calibration_rows(net, work_dir: str, scenes=CALIBRATION_SCENES, rule: PairRu
     from ..job import load_job
     from ..pair_weighting import candidate_pairs
     from ..pipeline import plan_cubes
-    from ..rejection import surface_voxels_per_cube
+    from ..rejection import informative_pairs, surface_voxels_per_cube
     from ..synthetic_scene import write_scene
     from ..view_embedding import cube_view_embeddings
     from ..view_pairs import cube_test_points, pair_angles, spread_views, view_coverage
@@ -373,8 +373,10 @@ def calibration_rows(net, work_dir: str, scenes=CALIBRATION_SCENES, rule: PairRu
         ang = torch.as_tensor(pair_angles(pts[:, -1], np.stack([c.center for c in cams])))
         usable = torch.as_tensor(spread_views((cov >= rule.min_coverage).numpy(), cov.numpy(), ang.numpy(), rule.max_learned_views))
         cand, _, iu, ju = candidate_pairs(cov, ang, rule, usable)  # as the pipeline forms them
-        emb, _ = cube_view_embeddings(net, views, torch.as_tensor(pts[:, -1]), s * grid.voxel_size, usable)
-        d = torch.where(cand, (emb[:, iu] - emb[:, ju]).norm(dim=-1), torch.full(cand.shape, 9.0))
+        emb, _, contrast = cube_view_embeddings(net, views, torch.as_tensor(pts[:, -1]), s * grid.voxel_size, usable)
+        # pairs of flat patches never count as similar (rejection.informative_pairs)
+        ok = cand & informative_pairs(RejectionModel(0.0, 0.0), contrast, iu, ju)
+        d = torch.where(ok, (emb[:, iu] - emb[:, ju]).norm(dim=-1), torch.full(cand.shape, 9.0))
         d3 = torch.sort(d, 1).values[:, :3]
         d3 = torch.cat([d3, torch.full((len(d3), max(0, 3 - d3.shape[1])), 9.0)], 1)
         surf = surface_voxels_per_cube(origins, grid.origin, grid.voxel_size, s, cube_margin(s), ref, grid.shape)

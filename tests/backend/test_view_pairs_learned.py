@@ -14,7 +14,7 @@ from surfacenet_addon.job import load_job
 from surfacenet_addon.pair_weighting import (
     PairWeightNet, _pair_index, cube_softmax, plan_job_pairs, plan_view_pairs, top_pairs,
 )
-from surfacenet_addon.rejection import RejectionModel, fit_logistic, reject_cubes, surface_voxels_per_cube
+from surfacenet_addon.rejection import RejectionModel, fit_logistic, informative_pairs, reject_cubes, surface_voxels_per_cube
 from surfacenet_addon.view_embedding import (
     SHIPPED_VIEW_PAIRS, EmbeddingConfig, ViewEmbedding, ViewPairModels, load_view_pair_weights, save_view_pair_weights,
 )
@@ -179,6 +179,63 @@ def test_logistic_fit_separates_and_pos_weight_moves_the_boundary():
                                 torch.tensor([[True, True], [True, True], [False, False]]))
     assert keep.tolist() == [True, False, False]
     assert counts["cubes_rejected"] == 2 and counts["rejected_dissimilar"] == 1 and counts["rejected_few_pairs"] == 1
+
+
+def test_pairs_of_flat_patches_are_no_evidence_of_surface():
+    m = RejectionModel(-3.0, 3.0, min_pair_contrast=0.02)  # similar below d = 1, flat below 0.02
+    d = torch.tensor([[0.2, 1.5], [0.2, 0.3], [0.2, 1.5]])
+    cand = torch.ones(3, 2, dtype=torch.bool)
+    contrast = torch.tensor([[0.05, 0.05, 0.05], [0.001, 0.001, 0.05], [0.001, 0.05, 0.05]])
+    iu, ju = torch.tensor([0, 1]), torch.tensor([1, 2])  # pairs (0, 1) and (1, 2)
+    informative = informative_pairs(m, contrast, iu, ju)
+    assert informative.tolist() == [[True, True], [False, False], [False, True]]
+    keep, counts = reject_cubes(m, d, cand, informative=informative)
+    # cube 0: a textured similar pair; cube 1: similar pairs, all flat; cube 2: its only
+    # similar pair is flat, its textured pair dissimilar
+    assert keep.tolist() == [True, False, False]
+    assert counts["rejected_flat"] == 1 and counts["cubes_rejected"] == 2
+    assert reject_cubes(m, d, cand)[0].tolist() == [True, True, True]  # without contrast
+    assert RejectionModel.from_dict({"coef": -3.0, "bias": 3.0}).min_pair_contrast == RejectionModel.min_pair_contrast
+
+
+def test_patch_contrast_is_the_raw_contrast_below_the_floor():
+    from surfacenet_addon.view_embedding import normalise_patches, patch_contrast
+
+    g = torch.Generator().manual_seed(0)
+    base = torch.rand(4, 3, 1, 1, generator=g)
+    raw = base + torch.tensor([0.003, 0.01, 0.03, 0.2]).view(4, 1, 1, 1) * torch.randn(4, 3, 16, 16, generator=g)
+    x = normalise_patches(raw, torch.ones(4, 1, 16, 16), 0.05)
+    c = patch_contrast(x, 0.05)
+    true = (raw - raw.mean((2, 3), keepdim=True)).pow(2).mean((1, 2, 3)).sqrt()
+    torch.testing.assert_close(c[:3], true[:3], rtol=1e-4, atol=1e-6)
+    assert c[3] == pytest.approx(0.05)
+
+
+@shipped
+@pytest.mark.parametrize("seed, flat", [(900_011, True), (900_013, False)])
+def test_rejection_skips_free_space_against_a_flat_backdrop(tmp_path, seed, flat):
+    """A tall box over a scene: shot against one flat colour (900 011), the cubes that the
+    cameras see only against the backdrop go; every cube holding surface stays, also the
+    faintly textured ones of 900 013 (lost at a contrast floor of 0.01)."""
+    from surfacenet_addon.job import load_job
+    from surfacenet_addon.pipeline import plan_cubes
+    from surfacenet_addon.synthetic_scene import write_scene
+
+    path = str(tmp_path / "flat")
+    write_scene(path, seed=seed, n_views=8, size=(96, 72), voxel_size=0.03,
+                bbox=(-1.3, -1.3, -0.1, 1.3, 1.3, 2.5), flat_backdrop=flat)
+    job = load_job(path)
+    views = ViewStack([load_image(c.image_path) for c in job.cameras], *(np.stack([getattr(c, k) for c in job.cameras]) for k in ("K", "R", "t")))
+    ref = np.load(os.path.join(path, "reference.npy"))
+    grid, origins, gp, gw, _ = plan_cubes(job, PairRule())
+    s = job.cube_size
+    plan = plan_job_pairs(job.cameras, views, grid, origins, s, 3, (gp, gw), "learned", "learned", rejection=True)
+    surf = surface_voxels_per_cube(origins, grid.origin, grid.voxel_size, s, cube_margin(s), ref, grid.shape)
+    assert surf.sum() > 500
+    lost = (surf > 0) & ~plan.keep
+    assert not lost.any(), f"rejected {lost.sum()} cubes holding {surf[lost].sum()} surface voxels"
+    assert plan.counts["rejected_flat"] >= (1 if flat else 0)
+    assert plan.counts["rejected_flat"] <= plan.counts["cubes_rejected"] == int((~plan.keep).sum())
 
 
 @shipped
