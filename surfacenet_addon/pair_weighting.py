@@ -167,7 +167,7 @@ def plan_view_pairs(models: ViewPairModels, views, centers: np.ndarray, edge: fl
     keep = np.ones(C, bool)
     counts = {"cubes_rejected": 0, "rejected_dissimilar": 0, "rejected_few_pairs": 0, "rejected_flat": 0}
     if rejection:
-        informative = informative_pairs(models.rejection, contrast, iu, ju)
+        informative = informative_pairs(contrast, iu, ju, models.rejection.min_pair_contrast)
         keep, cnt = reject_cubes(models.rejection, d, cand, informative=informative)
         counts = {k: cnt[k] for k in counts}
     need_w = pairs == "learned" or fusion == "learned"

@@ -7,17 +7,18 @@ cube has too little evidence to be called empty by the count alone.
 
 A surface point seen by both views looks alike in both (small d); in front of or behind the
 surface the two views see different places (parallax), or one view is occluded, and d is
-large. Two flat patches (a uniform sky, a studio backdrop, an overexposed wall) also look
-alike, whatever lies in the cube: such a pair is no evidence of surface, so only pairs whose
-two patches both have some contrast (`min_pair_contrast`) can keep a cube; a cube whose
-every candidate pair has a flat patch is skipped ("rejected_flat"). The floor is about one
-grey level: Blender's uniform world renders at ~0.001 RMS, while the faint textures of the
-generated low-texture surfaces lose cubes from 0.01 up (docs/VIEW_PAIRS.md). The model is fitted with a heavy weight on the positive class (see
-`fit_logistic`), so that the p = 0.5 boundary lies far into the negatives' side: rejection is
-meant to be conservative, keeping every cube that holds surface and skipping most of the
-empty ones.
+large. The model is fitted with a heavy weight on the positive class (see `fit_logistic`), so
+that the p = 0.5 boundary lies far into the negatives' side: rejection is meant to be
+conservative, keeping every cube that holds surface and skipping most of the empty ones.
 
-numpy and torch tensors both accepted; the model is two numbers.
+Two flat patches (a uniform sky, a studio backdrop, an overexposed wall) also look alike,
+whatever lies in the cube: such a pair is no evidence of surface, so only pairs whose two
+patches both have some contrast (`min_pair_contrast`) can keep a cube; a cube whose every
+candidate pair has a flat patch is skipped ("rejected_flat"). The floor is about one grey
+level: Blender's uniform world renders at ~0.001 RMS, while the faint textures of the
+generated low-texture surfaces lose cubes from 0.01 up (docs/VIEW_PAIRS.md).
+
+numpy and torch tensors both accepted; the model is two numbers and the cube rule's N_min and contrast floor.
 """
 from __future__ import annotations
 
@@ -25,6 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+
+#: Default RMS contrast (colour units 0..1, ≈ 1.3 grey levels) a patch needs to be evidence.
+MIN_PAIR_CONTRAST = 0.005
 
 
 @dataclass
@@ -39,12 +44,10 @@ class RejectionModel:
     """A cube needs at least this many candidate pairs with p ≥ 0.5."""
     pos_weight: float = 0.5
     """Weight of the similar class when the model was fitted (recorded, not used)."""
-    min_pair_contrast: float = 0.005
+    min_pair_contrast: float = MIN_PAIR_CONTRAST
     """A pair counts as similar only if both its patches have at least this RMS contrast
-    (colour units 0..1, 0.005 ≈ 1.3 grey levels; at most the patches' min_contrast, up to
-    which it is measured).
-    Files written before it existed get this default: it depends on the images, not on
-    anything fitted."""
+    (at most the patches' min_contrast, up to which it is measured). Files written before
+    it existed get this default: it depends on the images, not on anything fitted."""
 
     def probability(self, d):
         """d: array or tensor of distances → p(similar), same shape and type."""
@@ -64,7 +67,7 @@ class RejectionModel:
     @classmethod
     def from_dict(cls, d: dict) -> "RejectionModel":
         return cls(float(d["coef"]), float(d["bias"]), int(d.get("n_min", 1)), float(d.get("pos_weight", 0.5)),
-                   float(d.get("min_pair_contrast", cls.min_pair_contrast)))
+                   float(d.get("min_pair_contrast", MIN_PAIR_CONTRAST)))
 
 
 def similar_pairs(model: RejectionModel, d: torch.Tensor, candidate: torch.Tensor) -> torch.Tensor:
@@ -72,10 +75,11 @@ def similar_pairs(model: RejectionModel, d: torch.Tensor, candidate: torch.Tenso
     return candidate & (model.probability(d) >= 0.5)
 
 
-def informative_pairs(model: RejectionModel, contrast: torch.Tensor, iu: torch.Tensor, ju: torch.Tensor) -> torch.Tensor:
+def informative_pairs(contrast: torch.Tensor, iu: torch.Tensor, ju: torch.Tensor,
+                      min_contrast: float = MIN_PAIR_CONTRAST) -> torch.Tensor:
     """contrast: (C, V) patch contrast (view_embedding.cube_view_embeddings); iu, ju: (Q,)
-    the pairs' views → (C, Q) bool: both patches have at least min_pair_contrast."""
-    ok = contrast >= model.min_pair_contrast
+    the pairs' views → (C, Q) bool: both patches have at least min_contrast."""
+    ok = contrast >= min_contrast
     return ok[:, iu] & ok[:, ju]
 
 

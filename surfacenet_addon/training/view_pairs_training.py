@@ -375,7 +375,7 @@ def calibration_rows(net, work_dir: str, scenes=CALIBRATION_SCENES, rule: PairRu
         cand, _, iu, ju = candidate_pairs(cov, ang, rule, usable)  # as the pipeline forms them
         emb, _, contrast = cube_view_embeddings(net, views, torch.as_tensor(pts[:, -1]), s * grid.voxel_size, usable)
         # pairs of flat patches never count as similar (rejection.informative_pairs)
-        ok = cand & informative_pairs(RejectionModel(0.0, 0.0), contrast, iu, ju)
+        ok = cand & informative_pairs(contrast, iu, ju)
         d = torch.where(ok, (emb[:, iu] - emb[:, ju]).norm(dim=-1), torch.full(cand.shape, 9.0))
         d3 = torch.sort(d, 1).values[:, :3]
         d3 = torch.cat([d3, torch.full((len(d3), max(0, 3 - d3.shape[1])), 9.0)], 1)

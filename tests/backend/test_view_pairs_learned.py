@@ -14,7 +14,9 @@ from surfacenet_addon.job import load_job
 from surfacenet_addon.pair_weighting import (
     PairWeightNet, _pair_index, cube_softmax, plan_job_pairs, plan_view_pairs, top_pairs,
 )
-from surfacenet_addon.rejection import RejectionModel, fit_logistic, informative_pairs, reject_cubes, surface_voxels_per_cube
+from surfacenet_addon.rejection import (
+    MIN_PAIR_CONTRAST, RejectionModel, fit_logistic, informative_pairs, reject_cubes, surface_voxels_per_cube,
+)
 from surfacenet_addon.view_embedding import (
     SHIPPED_VIEW_PAIRS, EmbeddingConfig, ViewEmbedding, ViewPairModels, load_view_pair_weights, save_view_pair_weights,
 )
@@ -187,7 +189,7 @@ def test_pairs_of_flat_patches_are_no_evidence_of_surface():
     cand = torch.ones(3, 2, dtype=torch.bool)
     contrast = torch.tensor([[0.05, 0.05, 0.05], [0.001, 0.001, 0.05], [0.001, 0.05, 0.05]])
     iu, ju = torch.tensor([0, 1]), torch.tensor([1, 2])  # pairs (0, 1) and (1, 2)
-    informative = informative_pairs(m, contrast, iu, ju)
+    informative = informative_pairs(contrast, iu, ju, m.min_pair_contrast)
     assert informative.tolist() == [[True, True], [False, False], [False, True]]
     keep, counts = reject_cubes(m, d, cand, informative=informative)
     # cube 0: a textured similar pair; cube 1: similar pairs, all flat; cube 2: its only
@@ -195,7 +197,7 @@ def test_pairs_of_flat_patches_are_no_evidence_of_surface():
     assert keep.tolist() == [True, False, False]
     assert counts["rejected_flat"] == 1 and counts["cubes_rejected"] == 2
     assert reject_cubes(m, d, cand)[0].tolist() == [True, True, True]  # without contrast
-    assert RejectionModel.from_dict({"coef": -3.0, "bias": 3.0}).min_pair_contrast == RejectionModel.min_pair_contrast
+    assert RejectionModel.from_dict({"coef": -3.0, "bias": 3.0}).min_pair_contrast == MIN_PAIR_CONTRAST
 
 
 def test_patch_contrast_is_the_raw_contrast_below_the_floor():
