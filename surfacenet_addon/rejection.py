@@ -18,7 +18,8 @@ candidate pair has a flat patch is skipped ("rejected_flat"). The floor is about
 level: Blender's uniform world renders at ~0.001 RMS, while the faint textures of the
 generated low-texture surfaces lose cubes from 0.01 up (docs/VIEW_PAIRS.md).
 
-numpy and torch tensors both accepted; the model is two numbers and the cube rule's N_min and contrast floor.
+numpy and torch tensors both accepted; the model is two numbers, the cube rule's N_min and
+the contrast floor.
 """
 from __future__ import annotations
 
