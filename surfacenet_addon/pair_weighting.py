@@ -31,7 +31,7 @@ import torch
 import torch.nn as nn
 
 from .rejection import informative_pairs, reject_cubes
-from .view_embedding import ViewPairModels, cube_view_embeddings
+from .view_embedding import PatchSampler, ViewPairModels, cube_view_embeddings
 from .view_pairs import PairRule, greedy_pairs, spread_views
 
 
@@ -140,7 +140,7 @@ def candidate_pairs(coverage: torch.Tensor, angles: torch.Tensor, rule: PairRule
 
 def plan_view_pairs(models: ViewPairModels, views, centers: np.ndarray, edge: float, coverage: np.ndarray,
                     angles: np.ndarray, nv: int, rule: PairRule = PairRule(), pairs: str = "learned",
-                    fusion: str = "learned", rejection: bool = True, geometric=None) -> PairPlan:
+                    fusion: str = "learned", rejection: bool = True, geometric=None, sampler=None) -> PairPlan:
     """Choose and weigh the view pairs of C cubes, and run early rejection (one chunk of
     cubes: the (C, V, V) angles are held at once; `plan_job_pairs` chunks a whole job).
 
@@ -150,7 +150,7 @@ def plan_view_pairs(models: ViewPairModels, views, centers: np.ndarray, edge: fl
     (view_pairs.pair_angles); pairs: "learned" (highest r) or "geometric" (then `geometric`
     must be the (pairs, weights) of view_pairs.select_pairs for these cubes); fusion:
     "learned" (softmax weights) or "mean" (weight 1 per chosen pair); rejection: apply the
-    logistic rule.
+    logistic rule; sampler: a view_embedding.PatchSampler of `views` to reuse across chunks.
     """
     if pairs not in ("learned", "geometric"):
         raise ValueError(f"pairs must be learned or geometric, got {pairs!r}")
@@ -162,7 +162,7 @@ def plan_view_pairs(models: ViewPairModels, views, centers: np.ndarray, edge: fl
     ang = torch.as_tensor(angles, device=dev)
     usable = torch.as_tensor(spread_views(coverage >= rule.min_coverage, coverage, angles, rule.max_learned_views), device=dev)
     cand, theta, iu, ju = candidate_pairs(cov, ang, rule, usable)
-    emb, _, contrast = cube_view_embeddings(models.embedding, views, torch.as_tensor(centers), edge, usable)
+    emb, _, contrast = cube_view_embeddings(models.embedding, views, torch.as_tensor(centers), edge, usable, sampler=sampler)
     d = (emb[:, iu] - emb[:, ju]).norm(dim=-1)  # (C, Q)
     keep = np.ones(C, bool)
     counts = {"cubes_rejected": 0, "rejected_dissimilar": 0, "rejected_few_pairs": 0, "rejected_flat": 0}
@@ -236,13 +236,14 @@ def plan_job_pairs(cameras, views, grid, origins: np.ndarray, s: int, nv: int, g
     n_cand = np.zeros(C, np.int64)
     counts = {"cubes_rejected": 0, "rejected_dissimilar": 0, "rejected_few_pairs": 0, "rejected_flat": 0}
     edge = s * grid.voxel_size
+    sampler = PatchSampler(views, models.embedding.config.patch)  # one set of image pyramids for all chunks
     for a in range(0, C, chunk):
         sl = slice(a, min(a + chunk, C))
         pts = cube_test_points(origins[sl], grid.origin, grid.voxel_size, s)
         cov = view_coverage(pts, K, R, t, sizes)
         ang = pair_angles(pts[:, -1], cam_centers)
         plan = plan_view_pairs(models, views, pts[:, -1], edge, cov, ang, nv, rule, pairs, fusion, rejection,
-                               (geo_pairs[sl], geo_w[sl]))
+                               (geo_pairs[sl], geo_w[sl]), sampler)
         out_p[sl], out_w[sl], keep[sl] = plan.pairs, plan.weights, plan.keep
         n_cand[sl] = plan.counts["candidate_pairs"]
         for k in counts:

@@ -167,7 +167,7 @@ class PatchSampler:
         pix = uv[:, None, :] + offs * side[:, None, None]  # (N, P·P, 2)
         inside = (pix[..., 0] >= 0) & (pix[..., 0] <= sizes[:, None, 0]) & (pix[..., 1] >= 0) & (pix[..., 1] <= sizes[:, None, 1])
         inside &= (z > 0)[:, None]
-        raw = torch.zeros(N, 3, P * P, device=dev)
+        raw = torch.empty(N, 3, P * P, device=dev)  # every sample is written below (one key per sample)
         spacing = side / P  # image pixels per patch sample
         level = torch.floor(torch.log2(spacing.clamp_min(1.0))).long().clamp(0, self.max_levels - 1)
         keys = view.to(dev) * self.max_levels + level
@@ -192,12 +192,16 @@ class PatchSampler:
 def normalise_patches(raw: torch.Tensor, mask: torch.Tensor, min_contrast: float) -> torch.Tensor:
     """raw: (N, 3, P, P) colours, mask: (N, 1, P, P) in-image → (N, 4, P, P): colours minus
     their in-image mean, divided by max(contrast, min_contrast), 0 outside; then the mask."""
+    N, C, P, Q = raw.shape
+    out = torch.empty(N, C + 1, P, Q, dtype=raw.dtype, device=raw.device)
+    x = out[:, :C]  # written in place: these patches are the select stage's largest arrays
     cnt = mask.sum((1, 2, 3), keepdim=True).clamp_min(1)
-    mean = (raw * mask).sum((2, 3), keepdim=True) / cnt
-    x = (raw - mean) * mask
-    std = torch.sqrt((x**2).sum((1, 2, 3), keepdim=True) / (3 * cnt))
-    x = x / std.clamp_min(min_contrast)
-    return torch.cat([x, mask], 1)
+    mean = torch.mul(raw, mask, out=x).sum((2, 3), keepdim=True) / cnt
+    torch.sub(raw, mean, out=x).mul_(mask)
+    std = torch.linalg.vector_norm(x, dim=(1, 2, 3), keepdim=True) / torch.sqrt(C * cnt)
+    x.div_(std.clamp_min(min_contrast))
+    out[:, C:] = mask
+    return out
 
 
 def patch_contrast(x: torch.Tensor, min_contrast: float) -> torch.Tensor:
@@ -222,15 +226,17 @@ def embed(net: ViewEmbedding, x: torch.Tensor, batch: int = 1024) -> torch.Tenso
 
 
 def cube_view_embeddings(net: ViewEmbedding, views, centers: torch.Tensor, edge: float, usable: torch.Tensor,
-                         chunk: int = 4096):
+                         chunk: int = 4096, sampler: PatchSampler | None = None):
     """Embeddings of every usable (cube, view).
 
     centers: (C, 3) world cube centres; edge: cube edge length (s · voxel); usable: (C, V)
     bool. Returns emb (C, V, dim) float32 (0 where not usable), in_front (C, V) bool and
     contrast (C, V) float32, each patch's raw RMS contrast up to the patch config's
-    min_contrast (patch_contrast; 0 where not usable).
+    min_contrast (patch_contrast; 0 where not usable). sampler: a PatchSampler of these
+    views and the net's patch config to reuse (its image pyramids cost about as much as
+    embedding a thousand patches), else a new one.
     """
-    sampler = PatchSampler(views, net.config.patch)
+    sampler = sampler or PatchSampler(views, net.config.patch)
     C, V = usable.shape
     dev = views.device
     emb = torch.zeros(C, V, net.config.dim, device=dev)
