@@ -56,6 +56,7 @@ METHODS = ("trained", "untrained", "photo-consistency")
 VARIANTS = {
     "trained-mean": ["--fusion", "mean"],
     "trained-geometric": ["--pairs", "geometric", "--fusion", "mean", "--no-rejection"],
+    "trained-visibility": ["--visibility-pass"],
 }
 #: Methods that also get a row at their best τ × γ (tuned on their own cache, per scene).
 BASELINES = ("untrained", "photo-consistency")

@@ -64,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--fusion", default="learned", choices=["learned", "mean"],
                    help="fuse the pairs with the learned weights or the plain mean")
     r.add_argument("--no-rejection", action="store_true", help="run the network on every cube (no early rejection)")
+    r.add_argument("--visibility-pass", action="store_true",
+                   help="run twice: the second pass takes each cube's pairs from the views that see the first pass's "
+                        "points (more complete on occluding objects, about twice the time)")
     r.add_argument("--view-pair-weights", default=None, help="e, r and rejection weights (default: the shipped ones)")
     r.add_argument("--full-resolution", action="store_true",
                    help="keep every photo at full size, even where a voxel spans more pixels than the network was trained on")
@@ -96,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_reconstruct(a) -> int:
     from .datasets import load_dataset
     from .job import Job, Params
-    from .pipeline import RunOptions, reconstruct, write_outputs
+    from .pipeline import RunOptions, reconstruct, reconstruct_two_pass, write_outputs
 
     ds = load_dataset(a.dataset, a.format)
     cams = ds.cameras
@@ -128,7 +131,10 @@ def cmd_reconstruct(a) -> int:
         assert len(shard) == 2
     except (ValueError, AssertionError):
         raise SurfaceNetError(f"--shard must look like I/N (e.g. 0/4), got {a.shard!r}") from None
-    rec = reconstruct(
+    if a.visibility_pass and shard[1] > 1:
+        raise SurfaceNetError("--visibility-pass needs the whole first pass: it cannot run on a shard")
+    run = reconstruct_two_pass if a.visibility_pass else reconstruct
+    rec = run(
         job,
         RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard, pairs=a.pairs,
                    fusion=a.fusion, rejection=not a.no_rejection, view_pair_weights=a.view_pair_weights,

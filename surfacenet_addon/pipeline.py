@@ -35,6 +35,7 @@ from .surface_extraction import extract_surface
 from .pair_weighting import plan_job_pairs
 from .ply import write_ply
 from .view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
+from .visibility import visibility_pairs
 from .volume import core_mask, cube_margin, make_grid, tile_cubes
 from .inference import optimise
 from .surfacenet import SurfaceNet
@@ -80,6 +81,9 @@ class RunOptions:
     match_footprint: bool = True
     """Shrink the photos of views whose voxels would span more pixels than the network was
     trained on (footprint.py); False: always the full resolution."""
+    visible_points: np.ndarray | None = None
+    """(N, 3) surface points of a first pass (visibility.py): every cube holding enough of
+    them takes its pairs from the views that see them. Set by reconstruct_two_pass."""
 
 
 @dataclass
@@ -263,6 +267,11 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     plan = plan_job_pairs(cameras, workers[0][2], grid, origins, s, nv, (pairs, weights), options.pairs,
                           options.fusion, options.rejection, options.view_pair_weights, options.pair_rule, log)
     origins, pairs, weights = origins[plan.keep], plan.pairs[plan.keep], plan.weights[plan.keep]
+    repaired = None
+    if options.visible_points is not None:
+        vp, vw, repaired = visibility_pairs(cameras, options.visible_points, grid, origins, s, nv, options.pair_rule)
+        pairs = np.where(repaired[:, None, None], vp, pairs)
+        weights = np.where(repaired[:, None], vw, weights)
     lap("select", t0)
     if cancel():
         raise Cancelled("cancelled")
@@ -348,6 +357,7 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
         **counts,
         "cubes_rejected": int(plan.counts["cubes_rejected"]),
         "view_selection": plan.counts,
+        **({"visibility_pass": {"cubes_repaired": int(repaired.sum())}} if repaired is not None else {}),
         "cubes_processed": int(cube_done.sum()),
         "shard": [shard_i, shard_n],
         "view_pairs": int((weights > 0).sum()),
@@ -371,6 +381,26 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     }
     report["seconds"]["total"] = round(time.perf_counter() - t_start, 3)
     return Reconstruction(cache=cache, surface=surface, report=report)
+
+
+def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
+    """reconstruct(), then again with each cube's pairs chosen among the views that see the
+    first pass's points (visibility.py) and fused by the plain mean. About twice the time;
+    the result (cache, points, report) is the second pass's, with the first pass's points
+    and seconds under report["visibility_pass"]."""
+    import dataclasses
+
+    options = options or RunOptions()
+    log = log or (lambda m: None)
+    first = reconstruct(job, options, progress, log, cancel)
+    log(f"visibility pass: {len(first.surface.points):,} first-pass points choose the views")
+    second = reconstruct(job, dataclasses.replace(options, visible_points=first.surface.points, fusion="mean"),
+                         progress, log, cancel)
+    rep = second.report
+    rep["visibility_pass"].update({"first_pass_points": int(len(first.surface.points)),
+                                   "first_pass_seconds": first.report["seconds"]["total"]})
+    rep["seconds"]["total"] = round(rep["seconds"]["total"] + first.report["seconds"]["total"], 3)
+    return second
 
 
 def _spool_folder(job: Job, options: RunOptions) -> str | None:

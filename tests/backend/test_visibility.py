@@ -1,0 +1,95 @@
+"""The visibility pass: depth splats, which views see a cube's first-pass points, the pairs
+chosen from them, and the two-pass run end to end."""
+import numpy as np
+import torch
+
+from surfacenet_addon.camera import Camera
+from surfacenet_addon.pipeline import RunOptions, reconstruct_two_pass
+from surfacenet_addon.training.scene_generator import look_at
+from surfacenet_addon.visibility import cube_members, splat_depth, visibility_pairs, visible_fractions
+from surfacenet_addon.volume import make_grid
+
+from e2e_fixtures import tiny_scene, untrained_weights
+
+
+def camera_at(eye, target=(0.0, 0.0, 0.0), name="cam", size=64, f=60.0) -> Camera:
+    R, t = look_at(torch.tensor([eye], dtype=torch.float64), torch.tensor([target], dtype=torch.float64))
+    K = np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])
+    return Camera(name, K, R[0].numpy(), t[0].numpy(), size, size)
+
+
+def plane(x, n=12, half=0.3):
+    """A square of n × n points in the plane x = const."""
+    g = np.linspace(-half, half, n)
+    y, z = np.meshgrid(g, g, indexing="ij")
+    return np.stack([np.full(y.size, x), y.ravel(), z.ravel()], 1)
+
+
+def test_splat_depth_keeps_the_nearest_point_and_fills_its_neighbours():
+    cam = camera_at((-3.0, 0.0, 0.0))
+    pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])  # the second hides behind the first
+    d = splat_depth(cam, pts)
+    uv, z = cam.project(pts[:1])
+    u, v = int(uv[0, 0]), int(uv[0, 1])
+    assert d[v, u] == z[0] == 3.0
+    assert d[v + 1, u - 1] == 3.0 and np.isinf(d[v + 3, u])
+
+
+def test_points_behind_a_nearer_surface_are_not_visible_from_that_side():
+    # A front plane at x = -0.4 hides a back plane at x = +0.4 from a camera on the −x side;
+    # a camera on the +x side sees the back plane. Cubes of 8 voxels of 0.1: the planes'
+    # points fall in different cubes.
+    grid = make_grid((-0.8, -0.4, -0.4, 0.8, 0.4, 0.4), 0.1)
+    front, back = plane(-0.4), plane(0.4)
+    pts = np.concatenate([front, back])
+    cams = [camera_at((-4.0, 0.0, 0.0), name="minus_x"), camera_at((4.0, 0.0, 0.0), name="plus_x")]
+    origins = np.array([[0, 0, 0], [8, 0, 0]])  # x voxels 0–7 (−0.8…−0.05) and 8–15; y, z hold the planes
+    members = cube_members(pts, grid, origins, 8)
+    assert len(members[0]) == len(front) and len(members[1]) == len(back)
+    vis, counts = visible_fractions(cams, pts, grid, origins, 8)
+    assert counts.tolist() == [len(front), len(back)]
+    assert vis[0, 0] > 0.9 and vis[1, 0] < 0.1  # from −x: the front plane only
+    assert vis[1, 1] > 0.9 and vis[0, 1] < 0.1  # from +x: the back plane only
+
+
+def test_overlapping_cubes_share_their_points():
+    grid = make_grid((0, 0, 0, 1, 1, 1), 0.1)
+    pts = np.array([[0.55, 0.15, 0.15]])  # voxel x = 5 or 6
+    members = cube_members(pts, grid, np.array([[0, 0, 0], [4, 0, 0], [8, 0, 0]]), 8)
+    assert [len(m) for m in members] == [1, 1, 0]
+
+
+def test_pairs_come_from_the_views_that_see_the_points():
+    grid = make_grid((-0.8, -0.4, -0.4, 0.8, 0.4, 0.4), 0.1)
+    pts = np.concatenate([plane(-0.4), plane(0.4)])
+    # three views on the −x side, three on the +x side (20° apart about the x axis)
+    cams = []
+    for side in (-1, 1):
+        for a in (-20, 0, 20):
+            r = np.radians(a)
+            cams.append(camera_at((4.0 * side * np.cos(r), 4.0 * np.sin(r), 0.3), name=f"c{side}{a}"))
+    origins = np.array([[0, 0, 0], [8, 0, 0], [0, 0, 8]])  # the third cube (z ≥ 0.35) holds no point
+    pairs, weights, repaired = visibility_pairs(cams, pts, grid, origins, 8, nv=2, min_points=10)
+    assert repaired.tolist() == [True, True, False]
+    assert set(pairs[0][weights[0] > 0].ravel().tolist()) <= {0, 1, 2}  # the front plane: −x views
+    assert set(pairs[1][weights[1] > 0].ravel().tolist()) <= {3, 4, 5}
+    assert (pairs[2] == -1).all() and (weights[2] == 0).all()
+
+
+def test_two_pass_run_repairs_the_cubes_with_first_pass_points(tmp_path):
+    job = tiny_scene(tmp_path)  # the shipped weights find a surface in it
+    rec = reconstruct_two_pass(job, RunOptions(threads=1))
+    vp = rec.report["visibility_pass"]
+    assert vp["first_pass_points"] > 100 and vp["cubes_repaired"] > 0
+    assert rec.report["seconds"]["total"] > vp["first_pass_seconds"] > 0
+    w = rec.cache.cube_pair_weights
+    assert set(np.unique(w).tolist()) <= {0.0, 1.0}  # the second pass fuses by the plain mean
+    assert len(rec.surface.points) > 0
+
+
+def test_two_pass_with_a_network_that_finds_nothing_repairs_nothing(tmp_path):
+    job = tiny_scene(tmp_path)
+    job.weights = untrained_weights(tmp_path)
+    rec = reconstruct_two_pass(job, RunOptions(threads=1))
+    vp = rec.report["visibility_pass"]
+    assert vp["cubes_repaired"] == 0 and vp["first_pass_points"] == 0
