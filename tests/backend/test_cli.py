@@ -76,3 +76,7 @@ def test_reconstruct_reports_bad_input_cleanly(tmp_path):
     assert not (tmp_path / "x.ply").exists()
     r = run_cli("reconstruct", str(tmp_path / "nowhere"), "--format", "middlebury")
     assert r.returncode == 2 and "not found" in r.stderr
+    # the visibility pass needs the whole first pass
+    r = run_cli("reconstruct", str(tmp_path / "scene" / "job.json"), "--visibility-pass", "--shard", "1/2",
+                "--weights", untrained_weights(tmp_path), "--out", str(tmp_path / "y.ply"))
+    assert r.returncode == 2 and "cannot run on a shard" in r.stderr and not (tmp_path / "y.ply").exists()
