@@ -370,8 +370,9 @@ def evenly_spaced(names: list[str], k: int) -> list[str]:
 
 
 def nerf_check(path: str, out_dir: str, weights: str | None, n_views: int = 30, grid: int = 160,
-               threads: int | None = None, device: str = "auto", log=None) -> dict:
-    """Reconstruct the NeRF scene from n_views views and measure its silhouette fraction."""
+               threads: int | None = None, device: str = "auto", log=None, method: str = "trained") -> dict:
+    """Reconstruct the NeRF scene from n_views views (with `method`, trained or one of
+    VARIANTS) and measure its silhouette fraction."""
     from surfacenet_addon.datasets import load_dataset
     from surfacenet_addon.images import load_image_with_alpha
     from surfacenet_addon.ply import read_ply
@@ -390,9 +391,9 @@ def nerf_check(path: str, out_dir: str, weights: str | None, n_views: int = 30, 
     bbox = visual_hull_bbox(cams, masks)
     voxel = float(f"{float((bbox[3:] - bbox[:3]).max()) / grid * 1.0005:.4g}")
     views = evenly_spaced([c.name for c in cams], n_views)
-    out_ply = os.path.join(out_dir, "nerf", "lego_trained.ply")
+    out_ply = os.path.join(out_dir, "nerf", f"lego_{method}.ply")
     os.makedirs(os.path.dirname(out_ply), exist_ok=True)
-    cmd = reconstruct_command(path, out_ply, "trained", weights, fmt="nerf", threads=threads, device=device,
+    cmd = reconstruct_command(path, out_ply, method, weights, fmt="nerf", threads=threads, device=device,
                               extra=["--views", ",".join(views), "--bbox", *map(repr, bbox.tolist()),
                                      "--voxel-size", repr(voxel)])
     report = run_reconstruction(cmd, out_ply, log)
