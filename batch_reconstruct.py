@@ -52,6 +52,8 @@ def parse_args(args: list[str]) -> argparse.Namespace:
     p.add_argument("--adaptive", action="store_true", help="use the adaptive threshold (β = 6 unless --beta)")
     p.add_argument("--nv", type=int, help="view pairs fused per cube (N_v)")
     p.add_argument("--selected-only", action="store_true", help="only the cameras selected in the file")
+    p.add_argument("--visibility-pass", action="store_true",
+                   help="run twice, the second run's view pairs from the views that see the first run's points")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="where the network runs")
     p.add_argument("--weights", help="a SurfaceNet weights file (default: the shipped weights)")
     p.add_argument("--backend-python", help="a Python with torch, numpy and opencv")
@@ -130,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         nv=p.nv if args.nv is None else args.nv,
     )
     opts.selected_only = opts.selected_only or args.selected_only
+    opts.visibility_pass = opts.visibility_pass or args.visibility_pass
     opts.replace = opts.replace or args.replace
 
     cfg = prefs.backend_config(bpy.context)

@@ -53,6 +53,12 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
         name="Selected Cameras Only", description="Use only the selected cameras instead of every camera",
         default=False,
     )
+    visibility_pass: BoolProperty(
+        name="Visibility Pass",
+        description="Run twice: the second run uses, for each cube, the views that see the first run's points "
+                    "(more complete around occluding objects, about twice the time)",
+        default=False,
+    )
     replace_previous: BoolProperty(
         name="Replace Previous", description="Delete earlier SurfaceNet results when a new one is made",
         default=False,

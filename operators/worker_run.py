@@ -25,9 +25,16 @@ CANCEL_GRACE_S = 5.0
 KILL_GRACE_S = 3.0
 #: Share of the progress bar each stage fills, in order.
 STAGE_SPANS = {"load": (0.0, 0.05), "select": (0.05, 0.12), "network": (0.12, 0.92),
-               "extract": (0.92, 0.98), "write": (0.98, 1.0)}
+               "extract": (0.92, 0.98), "write": (0.98, 1.0),
+               # with the visibility pass (two runs, pipeline.reconstruct_two_pass)
+               "pass1_load": (0.0, 0.03), "pass1_select": (0.03, 0.06), "pass1_network": (0.06, 0.46),
+               "pass2_load": (0.46, 0.48), "pass2_select": (0.48, 0.52), "pass2_network": (0.52, 0.92)}
 STAGE_LABELS = {"load": "Loading images", "select": "Choosing view pairs", "network": "Running SurfaceNet",
-                "extract": "Extracting points", "write": "Writing results"}
+                "extract": "Extracting points", "write": "Writing results",
+                "pass1_load": "Loading images", "pass1_select": "Choosing view pairs",
+                "pass1_network": "Running SurfaceNet (first pass)", "pass2_load": "Loading images again",
+                "pass2_select": "Choosing views that see the surface",
+                "pass2_network": "Running SurfaceNet (visibility pass)"}
 #: Exit codes of the worker protocol.
 EXIT_OK, EXIT_INTERNAL, EXIT_USER, EXIT_CANCELLED = 0, 1, 2, 3
 

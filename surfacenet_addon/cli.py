@@ -133,7 +133,8 @@ def cmd_reconstruct(a) -> int:
         raise SurfaceNetError(f"--shard must look like I/N (e.g. 0/4), got {a.shard!r}") from None
     if a.visibility_pass and shard[1] > 1:
         raise SurfaceNetError("--visibility-pass needs the whole first pass: it cannot run on a shard")
-    run = reconstruct_two_pass if a.visibility_pass else reconstruct
+    job.visibility_pass = bool(a.visibility_pass)
+    run = reconstruct_two_pass if job.visibility_pass else reconstruct
     rec = run(
         job,
         RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard, pairs=a.pairs,

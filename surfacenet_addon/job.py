@@ -73,6 +73,9 @@ class Job:
     """Output paths (relative ones resolve against base_dir)."""
     base_dir: str = "."
     """Folder that relative paths resolve against."""
+    visibility_pass: bool = False
+    """Run twice, the second run's pairs from the views that see the first run's points
+    (pipeline.reconstruct_two_pass)."""
 
     def __post_init__(self):
         self.bbox = np.asarray(self.bbox, dtype=np.float64).reshape(6)
@@ -96,6 +99,7 @@ class Job:
             "device": self.device,
             "weights": self.weights,
             "outputs": dict(self.outputs),
+            "visibility_pass": bool(self.visibility_pass),
         }
 
     def save(self, path: str) -> None:
@@ -142,6 +146,7 @@ def job_from_json(d: dict, base_dir: str) -> Job:
         weights=d.get("weights"),
         outputs=outputs,
         base_dir=base_dir,
+        visibility_pass=bool(d.get("visibility_pass", False)),
     )
 
 

@@ -392,10 +392,15 @@ def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=N
 
     options = options or RunOptions()
     log = log or (lambda m: None)
-    first = reconstruct(job, options, progress, log, cancel)
+    progress = progress or (lambda *a: None)
+    # Stages of the two runs get names of their own (pass1_network, pass2_network, ...), so
+    # that a progress bar keyed by stage (operators/worker_run.STAGE_SPANS) moves through
+    # both; the second run's extraction and writing keep theirs.
+    first = reconstruct(job, options, lambda st, d, t: progress(f"pass1_{st}", d, t), log, cancel)
     log(f"visibility pass: {len(first.surface.points):,} first-pass points choose the views")
     second = reconstruct(job, dataclasses.replace(options, visible_points=first.surface.points, fusion="mean"),
-                         progress, log, cancel)
+                         lambda st, d, t: progress(st if st in ("extract", "write") else f"pass2_{st}", d, t),
+                         log, cancel)
     rep = second.report
     rep["visibility_pass"].update({"first_pass_points": int(len(first.surface.points)),
                                    "first_pass_seconds": first.report["seconds"]["total"]})

@@ -87,6 +87,25 @@ def test_two_pass_run_repairs_the_cubes_with_first_pass_points(tmp_path):
     assert len(rec.surface.points) > 0
 
 
+def test_the_job_file_carries_the_visibility_pass(tmp_path):
+    from surfacenet_addon.job import load_job
+
+    job = tiny_scene(tmp_path)
+    assert job.visibility_pass is False
+    job.visibility_pass = True
+    job.save(str(tmp_path / "job.json"))
+    assert load_job(str(tmp_path / "job.json")).visibility_pass is True
+
+
+def test_two_pass_stages_have_names_of_their_own(tmp_path):
+    job = tiny_scene(tmp_path)
+    stages = []
+    reconstruct_two_pass(job, RunOptions(threads=1), progress=lambda st, d, t: stages.append(st))
+    seen = list(dict.fromkeys(stages))  # in order of first appearance
+    assert "pass1_network" in seen and "pass2_network" in seen and "network" not in seen
+    assert seen.index("pass1_network") < seen.index("pass2_load") < seen.index("pass2_network")
+
+
 def test_two_pass_with_a_network_that_finds_nothing_repairs_nothing(tmp_path):
     job = tiny_scene(tmp_path)
     job.weights = untrained_weights(tmp_path)

@@ -35,6 +35,11 @@ def test_job_file(empty_scene, addon, tmp_path):
 
     loaded = import_module(addon.__name__ + ".surfacenet_addon.job").load_job(prepared.job_dir)
     assert len(loaded.cameras) == 4
+    assert job["visibility_pass"] is False and loaded.visibility_pass is False
+    # the panel's Visibility Pass reaches the job, so the worker runs twice
+    empty_scene.surfacenet.visibility_pass = True
+    again = import_module(addon.__name__ + ".surfacenet_addon.job").load_job(_prepare(addon, empty_scene).job_dir)
+    assert again.visibility_pass is True
 
 
 def test_two_jobs_never_share_a_folder(empty_scene, addon, tmp_path):
