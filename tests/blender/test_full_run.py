@@ -146,3 +146,25 @@ def test_batch_failure_exit_code(rendered, tmp_path):
                        timeout=120)
     assert p.returncode == 2
     assert "error: No volume" in p.stderr and "'NoSuchBox'" in p.stderr
+
+
+@needs_ply
+def test_batch_visibility_pass(rendered, addon, tmp_path):
+    """--visibility-pass reaches the worker through the job: two runs, the report says so."""
+    import glob
+    import json
+
+    blend, weights = rendered
+    out_ply = tmp_path / "points.ply"
+    cmd = [sys.executable, os.path.join(ROOT, "batch_reconstruct.py"), "--blend", blend, "--voxel-size", "0.05",
+           "--nv", "2", "--device", "cpu", "--backend-python", BACKEND_PYTHON, "--visibility-pass",
+           "--cache-dir", str(tmp_path / "cache"), "--out", str(out_ply)]
+    if weights:
+        cmd += ["--weights", weights]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    reports = glob.glob(str(tmp_path / "cache" / "*" / "report.json"))
+    assert len(reports) == 1
+    with open(reports[0]) as f:
+        vp = json.load(f)["visibility_pass"]
+    assert vp["first_pass_seconds"] > 0 and vp["cubes_repaired"] >= 0
