@@ -28,20 +28,14 @@ from validate import find_scenes  # noqa: E402
 from surfacenet_addon.evaluation import load_reference  # noqa: E402
 from surfacenet_addon.job import load_job  # noqa: E402
 from surfacenet_addon.ply import read_ply  # noqa: E402
+from surfacenet_addon.visibility import splat_depth  # noqa: E402
 
 
 def reference_depth(cam, ref: np.ndarray) -> np.ndarray:
     """(H, W) depth of the nearest reference point per pixel, spread to its 3×3 neighbours
     (the reference is about one point per pixel, so single pixels would leave holes); inf
-    where none."""
-    from scipy.ndimage import minimum_filter
-
-    uv, z = cam.project(ref)
-    u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-    ok = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-    depth = np.full((cam.height, cam.width), np.inf)
-    np.minimum.at(depth, (v[ok], u[ok]), z[ok])
-    return minimum_filter(depth, 3)
+    where none. The visibility pass splats its first-pass points the same way."""
+    return splat_depth(cam, ref)
 
 
 def classify(points: np.ndarray, cameras, ref: np.ndarray, margin: float) -> dict:
