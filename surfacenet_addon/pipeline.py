@@ -397,14 +397,15 @@ def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=N
     # that a progress bar keyed by stage (operators/worker_run.STAGE_SPANS) moves through
     # both; the second run's extraction and writing keep theirs.
     first = reconstruct(job, options, lambda st, d, t: progress(f"pass1_{st}", d, t), log, cancel)
-    log(f"visibility pass: {len(first.surface.points):,} first-pass points choose the views")
-    second = reconstruct(job, dataclasses.replace(options, visible_points=first.surface.points, fusion="mean"),
+    points, first_s = first.surface.points, first.report["seconds"]["total"]
+    del first  # only its points are needed: its cache would double the second pass's memory
+    log(f"visibility pass: {len(points):,} first-pass points choose the views")
+    second = reconstruct(job, dataclasses.replace(options, visible_points=points, fusion="mean"),
                          lambda st, d, t: progress(st if st in ("extract", "write") else f"pass2_{st}", d, t),
                          log, cancel)
     rep = second.report
-    rep["visibility_pass"].update({"first_pass_points": int(len(first.surface.points)),
-                                   "first_pass_seconds": first.report["seconds"]["total"]})
-    rep["seconds"]["total"] = round(rep["seconds"]["total"] + first.report["seconds"]["total"], 3)
+    rep["visibility_pass"].update({"first_pass_points": int(len(points)), "first_pass_seconds": first_s})
+    rep["seconds"]["total"] = round(rep["seconds"]["total"] + first_s, 3)
     return second
 
 
