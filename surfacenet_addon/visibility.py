@@ -3,8 +3,8 @@
 The view-pair rules choose a cube's pairs before anything is known about its surface, so a
 pair may include a view that sees the cube but not its surface (the far side of an object
 in the same cube, or an occluder in front). Once a first pass has put points in the cube,
-each view can be tested: a point is visible in a view when it lies no more than `tol` voxels
-behind the nearest first-pass point on its pixel. A second pass then chooses the cube's
+each view can be tested: a point is visible in a view when it lies no more than
+DEPTH_TOLERANCE_VOX voxels behind the nearest first-pass point on its pixel. A second pass then chooses the cube's
 pairs with the geometric rule (view_pairs.select_pairs) on these visible fractions instead
 of the fraction of the cube inside the image, and fuses them with the plain mean.
 
@@ -25,18 +25,26 @@ DEPTH_TOLERANCE_VOX = 2.0
 MIN_POINTS = 20
 
 
-def splat_depth(camera, points: np.ndarray) -> np.ndarray:
-    """(H, W) depth of the nearest point on each pixel, spread to the 3×3 neighbours (the
-    points are about a voxel apart, which can leave pixels between them); inf where none."""
+def _pixels(camera, points: np.ndarray):
+    """Pixel (u, v), depth z and in-image mask of points in camera."""
     uv, z = camera.project(points)
     u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
     ok = (z > 0) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-    depth = np.full((camera.height + 2, camera.width + 2), np.inf)
+    return u, v, z, ok
+
+
+def splat_depth(camera, points: np.ndarray, pixels=None) -> np.ndarray:
+    """(H, W) depth of the nearest point on each pixel, spread to the 3×3 neighbours (the
+    points are about a voxel apart, which can leave pixels between them); inf where none.
+    pixels: _pixels(camera, points) if the caller has it already."""
+    u, v, z, ok = pixels if pixels is not None else _pixels(camera, points)
+    H, W = camera.height, camera.width
+    depth = np.full((H + 2, W + 2), np.inf)
     np.minimum.at(depth, (v[ok] + 1, u[ok] + 1), z[ok])
     out = depth[1:-1, 1:-1].copy()
     for dy in (0, 1, 2):
         for dx in (0, 1, 2):
-            np.minimum(out, depth[dy : dy + camera.height, dx : dx + camera.width], out=out)
+            np.minimum(out, depth[dy : dy + H, dx : dx + W], out=out)
     return out
 
 
@@ -56,10 +64,9 @@ def visible_fractions(cameras, points: np.ndarray, grid, origins: np.ndarray, s:
     if not len(points) or not C:
         return visible, counts
     for v, cam in enumerate(cameras):
-        depth = splat_depth(cam, points)
-        uv, z = cam.project(points)
-        u, w = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-        ok = (z > 0) & (u >= 0) & (u < cam.width) & (w >= 0) & (w < cam.height)
+        px = _pixels(cam, points)
+        depth = splat_depth(cam, points, px)
+        u, w, z, ok = px
         seen = np.zeros(len(points), bool)
         seen[ok] = z[ok] <= depth[w[ok], u[ok]] + tol_vox * grid.voxel_size
         for c in np.flatnonzero(counts):
