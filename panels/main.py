@@ -31,7 +31,7 @@ def _signature(scene) -> tuple:
     vol = s.volume_object or scene.objects.get(scene_reader.DEFAULT_VOLUME_NAME)
     vol_key = None if vol is None else (vol.name, tuple(v for row in vol.matrix_world for v in row),
                                         tuple(tuple(c) for c in vol.bound_box) if vol.type != "EMPTY" else vol.empty_display_size)
-    return (scene.name, s.volume_mode, s.voxel_size, s.cube_size, s.nv, r.resolution_x, r.resolution_y,
+    return (scene.name, s.volume_mode, s.voxel_size, s.cube_size, s.nv, s.visibility_pass, r.resolution_x, r.resolution_y,
             r.resolution_percentage, r.pixel_aspect_x, r.pixel_aspect_y, cams, vol_key)
 
 
@@ -66,7 +66,8 @@ def _compute_summary(scene):
     lines = [
         f"Grid {g[0]}×{g[1]}×{g[2]} = {est.format_count(e.voxels)} voxels",
         f"{est.format_count(e.cubes)} cubes, {len(cams)} cameras",
-        f"≤ {est.format_seconds(e.seconds)} on CPU, ~{est.format_bytes(e.bytes)}",
+        # the visibility pass runs the network twice
+        f"≤ {est.format_seconds(e.seconds * (2 if s.visibility_pass else 1))} on CPU, ~{est.format_bytes(e.bytes)}",
     ]
     if e.too_large:
         return lines, "Grid too large: use a larger voxel size"
