@@ -99,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_reconstruct(a) -> int:
     from .datasets import load_dataset
     from .job import Job, Params
-    from .pipeline import RunOptions, reconstruct, reconstruct_two_pass, write_outputs
+    from .pipeline import RunOptions, reconstruct, write_outputs
 
     ds = load_dataset(a.dataset, a.format)
     cams = ds.cameras
@@ -131,11 +131,8 @@ def cmd_reconstruct(a) -> int:
         assert len(shard) == 2
     except (ValueError, AssertionError):
         raise SurfaceNetError(f"--shard must look like I/N (e.g. 0/4), got {a.shard!r}") from None
-    if a.visibility_pass and shard[1] > 1:
-        raise SurfaceNetError("--visibility-pass needs the whole first pass: it cannot run on a shard")
     job.visibility_pass = bool(a.visibility_pass)
-    run = reconstruct_two_pass if job.visibility_pass else reconstruct
-    rec = run(
+    rec = reconstruct(
         job,
         RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard, pairs=a.pairs,
                    fusion=a.fusion, rejection=not a.no_rejection, view_pair_weights=a.view_pair_weights,

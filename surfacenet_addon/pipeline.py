@@ -17,6 +17,7 @@ import json
 import os
 import threading
 import time
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -190,9 +191,17 @@ def plan_cubes(job: Job, rule: PairRule):
 
 
 def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
-    """Run a job. progress(stage, done, total), log(message) and cancel() → bool are optional
-    callbacks; cancel returning True stops the run with Cancelled before anything is written."""
+    """Run a job (twice when job.visibility_pass: reconstruct_two_pass). progress(stage, done,
+    total), log(message) and cancel() → bool are optional callbacks; cancel returning True
+    stops the run with Cancelled before anything is written."""
     options = options or RunOptions()
+    if job.visibility_pass:
+        return reconstruct_two_pass(job, options, progress, log, cancel)
+    return _reconstruct_once(job, options, progress, log, cancel)
+
+
+def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, cancel=None) -> Reconstruction:
+    """One run of the pipeline (reconstruct)."""
     progress = progress or (lambda *a: None)
     log = log or (lambda m: None)
     cancel = cancel or (lambda: False)
@@ -384,23 +393,24 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
 
 
 def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
-    """reconstruct(), then again with each cube's pairs chosen among the views that see the
-    first pass's points (visibility.py) and fused by the plain mean. About twice the time;
-    the result (cache, points, report) is the second pass's, with the first pass's points
-    and seconds under report["visibility_pass"]."""
-    import dataclasses
-
+    """Run the job, then again with each cube's pairs chosen among the views that see the
+    first run's points (visibility.py) and fused by the plain mean. About twice the time;
+    the result (cache, points, report) is the second run's, with the first run's points
+    and seconds under report["visibility_pass"]. Not on a shard: the second run needs all
+    of the first run's points."""
     options = options or RunOptions()
+    if options.shard[1] > 1:
+        raise InputError("the visibility pass needs the whole first pass: it cannot run on a shard")
     log = log or (lambda m: None)
     progress = progress or (lambda *a: None)
     # Stages of the two runs get names of their own (pass1_network, pass2_network, ...), so
     # that a progress bar keyed by stage (operators/worker_run.STAGE_SPANS) moves through
     # both; the second run's extraction and writing keep theirs.
-    first = reconstruct(job, options, lambda st, d, t: progress(f"pass1_{st}", d, t), log, cancel)
+    first = _reconstruct_once(job, options, lambda st, d, t: progress(f"pass1_{st}", d, t), log, cancel)
     points, first_s = first.surface.points, first.report["seconds"]["total"]
     del first  # only its points are needed: its cache would double the second pass's memory
     log(f"visibility pass: {len(points):,} first-pass points choose the views")
-    second = reconstruct(job, dataclasses.replace(options, visible_points=points, fusion="mean"),
+    second = _reconstruct_once(job, dataclasses.replace(options, visible_points=points, fusion="mean"),
                          lambda st, d, t: progress(st if st in ("extract", "write") else f"pass2_{st}", d, t),
                          log, cancel)
     rep = second.report

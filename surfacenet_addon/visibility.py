@@ -4,9 +4,10 @@ The view-pair rules choose a cube's pairs before anything is known about its sur
 pair may include a view that sees the cube but not its surface (the far side of an object
 in the same cube, or an occluder in front). Once a first pass has put points in the cube,
 each view can be tested: a point is visible in a view when it lies no more than
-DEPTH_TOLERANCE_VOX voxels behind the nearest first-pass point on its pixel. A second pass then chooses the cube's
-pairs with the geometric rule (view_pairs.select_pairs) on these visible fractions instead
-of the fraction of the cube inside the image, and fuses them with the plain mean.
+DEPTH_TOLERANCE_VOX voxels behind the nearest first-pass point on its pixel. A second pass
+then chooses the cube's pairs with the geometric rule (view_pairs.select_pairs) on these
+visible fractions instead of the fraction of the cube inside the image, and fuses them with
+the plain mean.
 
 Measured on the Cycles validation scenes (docs/MODEL_CARD.md): F@1 voxel 0.578 → 0.66, the
 objects' surface within a voxel 31 % → 44 %, for a second network pass.
@@ -61,16 +62,17 @@ def visible_fractions(cameras, points: np.ndarray, grid, origins: np.ndarray, s:
     visible = np.zeros((C, V))
     members = cube_members(points, grid, origins, s)
     counts = np.array([len(m) for m in members], np.int64)
-    if not len(points) or not C:
+    if not counts.any():
         return visible, counts
+    rows = np.concatenate(members)  # (cube, point) memberships, cube after cube
+    owner = np.repeat(np.arange(C), counts)
     for v, cam in enumerate(cameras):
         px = _pixels(cam, points)
         depth = splat_depth(cam, points, px)
         u, w, z, ok = px
         seen = np.zeros(len(points), bool)
         seen[ok] = z[ok] <= depth[w[ok], u[ok]] + tol_vox * grid.voxel_size
-        for c in np.flatnonzero(counts):
-            visible[c, v] = seen[members[c]].mean()
+        visible[:, v] = np.bincount(owner, weights=seen[rows], minlength=C) / np.maximum(counts, 1)
     return visible, counts
 
 

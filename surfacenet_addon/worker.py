@@ -40,11 +40,11 @@ def run_worker(job_dir: str, out=None) -> int:
                 "(make setup) or point the add-on's preferences at a Python with torch"
             ) from None
         from .job import load_job
-        from .pipeline import reconstruct, reconstruct_two_pass, write_outputs
+        from .pipeline import reconstruct, write_outputs
 
         job = load_job(job_dir)
         events.emit("log", message=f"{len(job.cameras)} views, voxel size {job.voxel_size:g}")
-        rec = (reconstruct_two_pass if job.visibility_pass else reconstruct)(
+        rec = reconstruct(  # twice when job.visibility_pass
             job,
             progress=Progress(events.emit),
             log=lambda m: events.emit("log", message=m),
