@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from . import colored_voxel_cube as cvc_mod
-from .candidate_spool import CandidateSpool
+from .candidate_spool import CandidateSpool, row_bytes
 from .cube_batch import CANDIDATE_FLOOR, candidate_rays, process_batch
 from .errors import Cancelled, InputError, ResourceError
 from .footprint import TRAINED_FOOTPRINT_MAX, match_footprints, shrink_image
@@ -85,6 +85,18 @@ class RunOptions:
     visible_points: np.ndarray | None = None
     """(N, 3) surface points of a first pass (visibility.py): every cube holding enough of
     them takes its pairs from the views that see them. Set by reconstruct_two_pass."""
+    first_pass: "FirstPass | None" = None
+    """The first pass's result, when visible_points came from a run of the same job: the
+    cubes the visibility pass leaves alone keep its candidates instead of being run again."""
+
+
+@dataclass
+class FirstPass:
+    """What the second run of the visibility pass takes over from the first. The second run
+    sets cache to None once it has copied what it keeps, so that the first run's candidates
+    do not stay in memory beside its own."""
+
+    cache: "ResultCache | None"
 
 
 @dataclass
@@ -277,10 +289,21 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
                           options.fusion, options.rejection, options.view_pair_weights, options.pair_rule, log)
     origins, pairs, weights = origins[plan.keep], plan.pairs[plan.keep], plan.weights[plan.keep]
     repaired = None
+    reused = np.zeros(len(origins), bool)
+    first = options.first_pass.cache if options.first_pass is not None else None
     if options.visible_points is not None:
         vp, vw, repaired = visibility_pairs(cameras, options.visible_points, grid, origins, s, nv, options.pair_rule)
         pairs = np.where(repaired[:, None, None], vp, pairs)
         weights = np.where(repaired[:, None], vw, weights)
+        # The cubes it leaves alone would be run again with the same pairs: they keep the first
+        # run's candidates, pairs and (learned) weights. Same job, same plan, same cubes; the
+        # check is for safety.
+        if first is not None and np.array_equal(first.cube_origins, origins) and first.n_pairs == nv:
+            reused = ~repaired
+            pairs = np.where(reused[:, None, None], first.cube_pairs, pairs)
+            weights = np.where(reused[:, None], first.cube_pair_weights, weights)
+        elif first is not None:
+            log("visibility pass: the first run planned other cubes; running every cube again")
     lap("select", t0)
     if cancel():
         raise Cancelled("cancelled")
@@ -293,10 +316,19 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
         raise InputError(f"shard must be I/N with 0 <= I < N, got {shard_i}/{shard_n}")
     # Shards split by batch, not by cube, so each batch is computed exactly as in a single
     # run (batch composition can change low-order bits of bf16 results).
-    batches = [np.arange(a, min(a + step, n_cubes)) for a in range(0, n_cubes, step)]
+    todo = np.flatnonzero(~reused)
+    batches = [todo[a : a + step] for a in range(0, len(todo), step)]
     mine = [bi for bi in range(len(batches)) if bi % shard_n == shard_i]
     n_mine = int(sum(len(batches[bi]) for bi in mine))
     cube_done = np.zeros(n_cubes, bool)
+    # The reused cubes' rows of the first run, ordered by cube (searchsorted finds each range).
+    reused_rows = np.flatnonzero(reused[first.voxel_cube]) if reused.any() else np.zeros(0, np.int64)
+    if len(reused_rows):
+        reused_rows = reused_rows[np.argsort(first.voxel_cube[reused_rows], kind="stable")]
+        reused_cube = first.voxel_cube[reused_rows]
+    # The first run's candidates stay in memory until the end of the network stage; the
+    # spool is on disk until then, so the larger of the two bounds the running check.
+    held = row_bytes(nv) * len(first.voxel_coords) if reused.any() else 0
     progress("network", 0, n_mine)
 
     def run_batch(j, bi):
@@ -307,10 +339,26 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     # Candidates go to disk batch by batch (candidate_spool.py): memory follows the surface
     # found so far, and the running check stops a run whose surface outgrows the budget.
     with CandidateSpool(nv, _spool_folder(job, options)) as spool:
+        copied = 0  # reused cubes below this index are in the spool
+
+        def copy_reused(upto):
+            """Spool the first run's rows of the reused cubes in [copied, upto), so that the rows
+            stay in cube order."""
+            nonlocal copied
+            if len(reused_rows) and upto > copied:
+                a, b = np.searchsorted(reused_cube, [copied, upto])
+                sel = reused_rows[a:b]
+                spool.append(coords=first.voxel_coords[sel], cube=first.voxel_cube[sel], core=first.voxel_core[sel],
+                             probs=first.voxel_pair_probs[sel], rays=first.voxel_rays[sel],
+                             colors=first.voxel_colors[sel])
+                cube_done[copied:upto] |= reused[copied:upto]
+            copied = max(copied, upto)
+
         for bi, results in _map_in_order(run_batch, mine, len(workers), cancel):
             b_idx = batches[bi]
-            cube_done[b_idx] = True
             t_rays = time.perf_counter()  # the candidates' rays, core flags and the spool
+            copy_reused(int(b_idx[0]))
+            cube_done[b_idx] = True
             for c, cand in zip(b_idx, results):
                 if cand is None:
                     continue
@@ -325,15 +373,18 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
                     colors=colors,
                 )
             lap("rays", t_rays)
-            done = int(cube_done.sum())
-            if need + candidate_memory(spool.nbytes) > budget:
+            done = int(cube_done[todo].sum())
+            if need + max(held, candidate_memory(spool.nbytes)) > budget:
                 raise ResourceError(
                     f"the surface is larger than memory allows: after {done:,} of {n_mine:,} cubes its "
                     f"{spool.rows:,} candidate voxels would already need about "
-                    f"{(need + candidate_memory(spool.nbytes)) / 1e9:.1f} GB with the rest of the run, more than the "
+                    f"{(need + max(held, candidate_memory(spool.nbytes))) / 1e9:.1f} GB with the rest of the run, more than the "
                     f"{budget / 1e9:.1f} GB available: use a larger voxel size or a smaller box around the object"
                 )
             progress("network", done, n_mine)
+        copy_reused(n_cubes)
+        if options.first_pass is not None:
+            options.first_pass.cache = first = None  # copied: free the first run's candidates
         del workers  # the models and images are no longer needed: free them before the cache
 
         t0 = time.perf_counter()
@@ -366,7 +417,8 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
         **counts,
         "cubes_rejected": int(plan.counts["cubes_rejected"]),
         "view_selection": plan.counts,
-        **({"visibility_pass": {"cubes_repaired": int(repaired.sum())}} if repaired is not None else {}),
+        **({"visibility_pass": {"cubes_repaired": int(repaired.sum()), "cubes_reused": int(reused.sum())}}
+           if repaired is not None else {}),
         "cubes_processed": int(cube_done.sum()),
         "shard": [shard_i, shard_n],
         "view_pairs": int((weights > 0).sum()),
@@ -408,9 +460,11 @@ def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=N
     # both; the second run's extraction and writing keep theirs.
     first = _reconstruct_once(job, options, lambda st, d, t: progress(f"pass1_{st}", d, t), log, cancel)
     points, first_s = first.surface.points, first.report["seconds"]["total"]
-    del first  # only its points are needed: its cache would double the second pass's memory
+    carried = FirstPass(cache=first.cache)
+    del first  # the second run frees the cache once it has copied the cubes it reuses
     log(f"visibility pass: {len(points):,} first-pass points choose the views")
-    second = _reconstruct_once(job, dataclasses.replace(options, visible_points=points, fusion="mean"),
+    second = _reconstruct_once(job, dataclasses.replace(options, visible_points=points, fusion="mean",
+                                                        first_pass=carried),
                          lambda st, d, t: progress(st if st in ("extract", "write") else f"pass2_{st}", d, t),
                          log, cancel)
     rep = second.report

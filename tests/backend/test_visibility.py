@@ -82,9 +82,30 @@ def test_two_pass_run_repairs_the_cubes_with_first_pass_points(tmp_path):
     vp = rec.report["visibility_pass"]
     assert vp["first_pass_points"] > 100 and vp["cubes_repaired"] > 0
     assert rec.report["seconds"]["total"] > vp["first_pass_seconds"] > 0
-    w = rec.cache.cube_pair_weights
-    assert set(np.unique(w).tolist()) <= {0.0, 1.0}  # the second pass fuses by the plain mean
     assert len(rec.surface.points) > 0
+    assert rec.cache.cube_done.all() and rec.report["cubes_processed"] == rec.cache.n_cubes
+
+
+def test_cubes_the_second_pass_leaves_alone_keep_the_first_runs_candidates(tmp_path):
+    from surfacenet_addon.pipeline import reconstruct
+
+    job = tiny_scene(tmp_path)
+    one = reconstruct(job, RunOptions(threads=1)).cache
+    two_rec = reconstruct_two_pass(job, RunOptions(threads=1))
+    two, vp = two_rec.cache, two_rec.report["visibility_pass"]
+    assert np.array_equal(one.cube_origins, two.cube_origins)
+    # repaired cubes are fused by the plain mean, the others keep the learned weights
+    mean = np.all(np.isin(two.cube_pair_weights, (0.0, 1.0)), axis=1)
+    kept = np.all(two.cube_pair_weights == one.cube_pair_weights, axis=1) & ~mean
+    assert mean.sum() == vp["cubes_repaired"] > 0
+    assert kept.sum() == vp["cubes_reused"] > 0
+    assert vp["cubes_repaired"] + vp["cubes_reused"] == two.n_cubes
+    for c in np.flatnonzero(kept):
+        a, b = one.voxel_cube == c, two.voxel_cube == c
+        assert np.array_equal(one.voxel_coords[a], two.voxel_coords[b])
+        assert np.array_equal(one.voxel_pair_probs[a], two.voxel_pair_probs[b])
+        assert np.array_equal(one.voxel_rays[a], two.voxel_rays[b])
+    assert np.all(np.diff(two.voxel_cube) >= 0)  # rows stay in cube order
 
 
 def test_the_job_file_carries_the_visibility_pass(tmp_path):
