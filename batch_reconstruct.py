@@ -54,6 +54,8 @@ def parse_args(args: list[str]) -> argparse.Namespace:
     p.add_argument("--selected-only", action="store_true", help="only the cameras selected in the file")
     p.add_argument("--visibility-pass", action="store_true",
                    help="run twice, the second run's view pairs from the views that see the first run's points")
+    p.add_argument("--up", choices=("auto", "+x", "-x", "+y", "-y", "+z", "-z"),
+                   help="the scene's up for the network (default: the panel's Scene Up, auto: from the cameras)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="where the network runs")
     p.add_argument("--weights", help="a SurfaceNet weights file (default: the shipped weights)")
     p.add_argument("--backend-python", help="a Python with torch, numpy and opencv")
@@ -133,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
     )
     opts.selected_only = opts.selected_only or args.selected_only
     opts.visibility_pass = opts.visibility_pass or args.visibility_pass
+    opts.up = args.up or opts.up
     opts.replace = opts.replace or args.replace
 
     cfg = prefs.backend_config(bpy.context)

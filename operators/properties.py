@@ -59,6 +59,14 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
                     "(more complete around occluding objects, about twice the time)",
         default=False,
     )
+    scene_up: EnumProperty(
+        name="Scene Up",
+        description="The scene's up direction, which SurfaceNet (trained on scenes standing on a ground) takes "
+                    "as its own up",
+        items=[("auto", "Auto", "From the cameras' up directions (Z for upright photos of a Blender scene)"),
+               ("+z", "+Z", ""), ("-z", "-Z", ""), ("+y", "+Y", ""), ("-y", "-Y", ""), ("+x", "+X", ""), ("-x", "-X", "")],
+        default="auto",
+    )
     replace_previous: BoolProperty(
         name="Replace Previous", description="Delete earlier SurfaceNet results when a new one is made",
         default=False,

@@ -46,6 +46,8 @@ class RunOptions:
     """Displayed point radius (0: half the voxel size)."""
     visibility_pass: bool = False
     """Run twice (pipeline.reconstruct_two_pass)."""
+    up: str = "auto"
+    """The scene's up for the network (Job.up)."""
 
 
 def options_from_scene(scene) -> RunOptions:
@@ -54,6 +56,7 @@ def options_from_scene(scene) -> RunOptions:
         voxel_size=float(s.voxel_size), cube_size=int(s.cube_size), params=live.params_of(s),
         volume=s.volume_object, use_frusta=s.volume_mode == "FRUSTA", selected_only=bool(s.use_selected_cameras),
         replace=bool(s.replace_previous), radius=float(s.point_radius), visibility_pass=bool(s.visibility_pass),
+        up=str(s.scene_up),
     )
 
 
@@ -143,7 +146,7 @@ def prepare_job(scene, options: RunOptions, config: BackendConfig, selected=None
         cameras = [c for c in cameras if c.name not in set(unseen)]
         job = Job(cameras=cameras, bbox=bbox, voxel_size=options.voxel_size, cube_size=options.cube_size,
                   params=options.params, device=config.device, weights=config.weights, base_dir=job_dir,
-                  visibility_pass=options.visibility_pass)
+                  visibility_pass=options.visibility_pass, up=options.up)
         job.save(os.path.join(job_dir, "job.json"))
         with open(os.path.join(job_dir, "blender.json"), "w") as f:
             json.dump({"run": run_name, "scene": scene.name, "blend": bpy.data.filepath, "volume": vol_name,

@@ -67,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--visibility-pass", action="store_true",
                    help="run twice: the second pass takes each cube's pairs from the views that see the first pass's "
                         "points (more complete on occluding objects, about twice the time)")
+    r.add_argument("--up", default="auto", choices=["auto", "+x", "-x", "+y", "-y", "+z", "-z"],
+                   help="the scene's up, the axis the network takes as its z (auto: from the cameras' up vectors)")
     r.add_argument("--view-pair-weights", default=None, help="e, r and rejection weights (default: the shipped ones)")
     r.add_argument("--full-resolution", action="store_true",
                    help="keep every photo at full size, even where a voxel spans more pixels than the network was trained on")
@@ -132,6 +134,7 @@ def cmd_reconstruct(a) -> int:
     except (ValueError, AssertionError):
         raise SurfaceNetError(f"--shard must look like I/N (e.g. 0/4), got {a.shard!r}") from None
     job.visibility_pass = bool(a.visibility_pass)
+    job.up = a.up
     rec = reconstruct(
         job,
         RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard, pairs=a.pairs,

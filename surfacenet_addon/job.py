@@ -76,6 +76,9 @@ class Job:
     visibility_pass: bool = False
     """Run twice, the second run's pairs from the views that see the first run's points
     (pipeline.reconstruct_two_pass)."""
+    up: str = "auto"
+    """The scene's up for the network (network_frame.py): auto (from the cameras) or a grid
+    axis such as +z or -x."""
 
     def __post_init__(self):
         self.bbox = np.asarray(self.bbox, dtype=np.float64).reshape(6)
@@ -100,6 +103,7 @@ class Job:
             "weights": self.weights,
             "outputs": dict(self.outputs),
             "visibility_pass": bool(self.visibility_pass),
+            "up": self.up,
         }
 
     def save(self, path: str) -> None:
@@ -147,6 +151,7 @@ def job_from_json(d: dict, base_dir: str) -> Job:
         outputs=outputs,
         base_dir=base_dir,
         visibility_pass=bool(d.get("visibility_pass", False)),
+        up=str(d.get("up", "auto")),
     )
 
 

@@ -39,6 +39,7 @@ from .view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, v
 from .visibility import visibility_pairs
 from .volume import core_mask, cube_margin, make_grid, tile_cubes
 from .inference import optimise
+from .network_frame import InFrame, camera_up, choose_frame
 from .surfacenet import SurfaceNet
 from .weights import load_weights
 
@@ -273,10 +274,17 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     R = np.stack([c.R for c in cameras])
     t = np.stack([c.t for c in cameras])
     # One model and one copy of the images per device; batches go round-robin. SurfaceNet
-    # runs in its exact inference form (BatchNorm folded, fused convolutions: inference.py).
+    # runs in its exact inference form (BatchNorm folded, fused convolutions: inference.py),
+    # in a frame whose +z is the scene's up (network_frame.py).
+    try:
+        frame = choose_frame(job.cameras, job.up)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+
     def device_model(rt):
         if isinstance(model, SurfaceNet):
-            return optimise(model, rt)
+            fast = optimise(model, rt)
+            return fast if frame.identity else InFrame(fast, frame)
         return rt.prepare_model(copy.deepcopy(model))
 
     workers = [(device_model(rt), rt, cvc_mod.ViewStack(images, K, R, t, device=rt.device)) for rt in runtimes]
@@ -428,6 +436,8 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
         "points": int(len(surface.points)),
         "views": len(job.cameras),
         "footprint": footprints,
+        "network_up": frame.up,
+        "camera_up_agreement": round(camera_up(job.cameras)[1], 3),
         "grid_shape": grid.shape.tolist(),
         "voxel_size": grid.voxel_size,
         "cube_size": s,

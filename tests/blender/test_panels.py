@@ -64,6 +64,7 @@ def test_main_panel_with_scene(empty_scene, addon, tmp_path):
     assert any("cubes, 4 cameras" in t for t in labels)
     assert any(t.startswith("A voxel spans ") and t.endswith(" px in the photos") for t in labels), labels
     assert ("operator", "surfacenet.reconstruct") in log and ("prop", "visibility_pass") in log
+    assert ("prop", "scene_up") in log
     # with the visibility pass the time estimate doubles
     empty_scene.surfacenet.voxel_size = 0.01  # enough cubes for a time above zero
 

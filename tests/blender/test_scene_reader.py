@@ -40,6 +40,11 @@ def test_job_file(empty_scene, addon, tmp_path):
     empty_scene.surfacenet.visibility_pass = True
     again = import_module(addon.__name__ + ".surfacenet_addon.job").load_job(_prepare(addon, empty_scene).job_dir)
     assert again.visibility_pass is True
+    # and the panel's Scene Up (auto by default) reaches the job
+    assert job["up"] == "auto" and loaded.up == "auto"
+    empty_scene.surfacenet.scene_up = "-x"
+    turned = import_module(addon.__name__ + ".surfacenet_addon.job").load_job(_prepare(addon, empty_scene).job_dir)
+    assert turned.up == "-x"
 
 
 def test_two_jobs_never_share_a_folder(empty_scene, addon, tmp_path):
