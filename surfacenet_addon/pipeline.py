@@ -100,6 +100,36 @@ class FirstPass:
     cache: "ResultCache | None"
 
 
+class _ReusedRows:
+    """The first run's candidate rows of the cubes the second run keeps (reused: (C,) bool),
+    handed to the spool in cube order as the second run's own cubes come."""
+
+    def __init__(self, cache: ResultCache | None, reused: np.ndarray, nv: int):
+        self.cache, self.reused, self.copied = cache, reused, 0
+        rows = np.flatnonzero(reused[cache.voxel_cube]) if reused.any() else np.zeros(0, np.int64)
+        self.rows = rows[np.argsort(cache.voxel_cube[rows], kind="stable")] if len(rows) else rows
+        self.row_cube = cache.voxel_cube[self.rows] if len(rows) else rows
+        #: Bytes the first run's candidates hold in memory until release().
+        self.held = row_bytes(nv) * len(cache.voxel_coords) if reused.any() else 0
+
+    def copy(self, spool: CandidateSpool, upto: int, cube_done: np.ndarray) -> None:
+        """Spool the rows of the reused cubes below index upto not yet spooled."""
+        lo = self.copied
+        if upto <= lo:
+            return
+        if len(self.rows):
+            a, b = np.searchsorted(self.row_cube, [lo, upto])
+            sel, c = self.rows[a:b], self.cache
+            spool.append(coords=c.voxel_coords[sel], cube=c.voxel_cube[sel], core=c.voxel_core[sel],
+                         probs=c.voxel_pair_probs[sel], rays=c.voxel_rays[sel], colors=c.voxel_colors[sel])
+        cube_done[lo:upto] |= self.reused[lo:upto]
+        self.copied = upto
+
+    def release(self) -> None:
+        self.cache = self.rows = self.row_cube = None
+        self.held = 0
+
+
 @dataclass
 class Reconstruction:
     cache: ResultCache
@@ -329,14 +359,10 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     mine = [bi for bi in range(len(batches)) if bi % shard_n == shard_i]
     n_mine = int(sum(len(batches[bi]) for bi in mine))
     cube_done = np.zeros(n_cubes, bool)
-    # The reused cubes' rows of the first run, ordered by cube (searchsorted finds each range).
-    reused_rows = np.flatnonzero(reused[first.voxel_cube]) if reused.any() else np.zeros(0, np.int64)
-    if len(reused_rows):
-        reused_rows = reused_rows[np.argsort(first.voxel_cube[reused_rows], kind="stable")]
-        reused_cube = first.voxel_cube[reused_rows]
-    # The first run's candidates stay in memory until the end of the network stage; the
-    # spool is on disk until then, so the larger of the two bounds the running check.
-    held = row_bytes(nv) * len(first.voxel_coords) if reused.any() else 0
+    kept = _ReusedRows(first, reused, nv) if reused.any() else None
+    # The first run's candidates stay in memory until the end of the network stage, the
+    # spool is on disk until then: the larger of the two bounds the running check.
+    held = kept.held if kept else 0
     progress("network", 0, n_mine)
 
     def run_batch(j, bi):
@@ -347,25 +373,11 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     # Candidates go to disk batch by batch (candidate_spool.py): memory follows the surface
     # found so far, and the running check stops a run whose surface outgrows the budget.
     with CandidateSpool(nv, _spool_folder(job, options)) as spool:
-        copied = 0  # reused cubes below this index are in the spool
-
-        def copy_reused(upto):
-            """Spool the first run's rows of the reused cubes in [copied, upto), so that the rows
-            stay in cube order."""
-            nonlocal copied
-            if len(reused_rows) and upto > copied:
-                a, b = np.searchsorted(reused_cube, [copied, upto])
-                sel = reused_rows[a:b]
-                spool.append(coords=first.voxel_coords[sel], cube=first.voxel_cube[sel], core=first.voxel_core[sel],
-                             probs=first.voxel_pair_probs[sel], rays=first.voxel_rays[sel],
-                             colors=first.voxel_colors[sel])
-                cube_done[copied:upto] |= reused[copied:upto]
-            copied = max(copied, upto)
-
         for bi, results in _map_in_order(run_batch, mine, len(workers), cancel):
             b_idx = batches[bi]
             t_rays = time.perf_counter()  # the candidates' rays, core flags and the spool
-            copy_reused(int(b_idx[0]))
+            if kept:
+                kept.copy(spool, int(b_idx[0]), cube_done)  # the rows stay in cube order
             cube_done[b_idx] = True
             for c, cand in zip(b_idx, results):
                 if cand is None:
@@ -390,7 +402,9 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
                     f"{budget / 1e9:.1f} GB available: use a larger voxel size or a smaller box around the object"
                 )
             progress("network", done, n_mine)
-        copy_reused(n_cubes)
+        if kept:
+            kept.copy(spool, n_cubes, cube_done)
+            kept.release()
         if options.first_pass is not None:
             options.first_pass.cache = first = None  # copied: free the first run's candidates
         del workers  # the models and images are no longer needed: free them before the cache
