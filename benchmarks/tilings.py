@@ -1,0 +1,93 @@
+"""Validation figures averaged over cube tilings. Where the cubes cut a scene changes the
+figures by about ±0.03 of F@1 voxel on the Cycles validation scenes (docs/MODEL_CARD.md),
+as much as the differences between checkpoints; averaging over tilings makes comparisons of
+weights fairer.
+
+Each scene's box is made one cube core wider in x and y, with the tiling starting SHIFT
+voxels before the scene's own box (the voxel lattice stays the same); the points are scored
+inside the scene's own box, which its reference covers.
+
+    PYTHONPATH=. .venv-backend/bin/python benchmarks/tilings.py WEIGHTS [WEIGHTS ...] \
+        [--scenes runs/cycles_val] [--shifts 0,13] [--out runs/tilings] [--threads 2] [-- EXTRA RECONSTRUCT FLAGS]
+
+Prints per weights file the mean over scenes and shifts (voxels; F at one voxel).
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+
+from validate import Reference, find_scenes, measure, reconstruct_command, run_reconstruction  # noqa: E402
+
+from surfacenet_addon.job import load_job  # noqa: E402
+from surfacenet_addon.ply import read_ply  # noqa: E402
+from surfacenet_addon.volume import cube_margin  # noqa: E402
+
+KEYS = ("accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox", "completeness_median_vox",
+        "fscore_1vox", "points")
+
+
+def shifted_job(job, shift: int):
+    """job with its box one cube core wider in x and y, starting `shift` voxels earlier."""
+    core = job.cube_size - 2 * cube_margin(job.cube_size)
+    out = copy.deepcopy(job)
+    before, after = shift * job.voxel_size, (core - shift) * job.voxel_size
+    out.bbox = job.bbox + np.array([-before, -before, 0.0, after, after, 0.0])
+    for c in out.cameras:  # the job file is written elsewhere: absolute image paths
+        c.image_path = os.path.abspath(os.path.join(job.base_dir, c.image_path))
+    return out
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    extra = argv[argv.index("--") + 1:] if "--" in argv else []
+    argv = argv[: argv.index("--")] if "--" in argv else argv
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("weights", nargs="+")
+    ap.add_argument("--scenes", default=os.path.join(ROOT, "runs", "cycles_val"))
+    ap.add_argument("--shifts", default="0,13")
+    ap.add_argument("--out", default=os.path.join(ROOT, "runs", "tilings"))
+    ap.add_argument("--threads", type=int, default=None)
+    a = ap.parse_args(argv)
+    shifts = [int(x) for x in a.shifts.split(",")]
+    scenes = find_scenes(a.scenes)
+    refs = {}
+    print(f"{'weights':28s} " + " ".join(f"{k.replace('_vox', ''):>17s}" for k in KEYS))
+    for w in a.weights:
+        tag = os.path.splitext(os.path.basename(w))[0] if w != "shipped" else "shipped"
+        rows = []
+        for scene in scenes:
+            name = os.path.basename(scene)
+            job0 = load_job(os.path.join(scene, "job.json"))
+            if name not in refs:
+                refs[name] = Reference(np.load(os.path.join(scene, "reference.npy")), job0.voxel_size)
+            for sh in shifts:
+                folder = os.path.join(a.out, tag, f"{name}_shift{sh}")
+                os.makedirs(folder, exist_ok=True)
+                shifted_job(job0, sh).save(os.path.join(folder, "job.json"))
+                ply = os.path.join(folder, "points.ply")
+                cmd = reconstruct_command(os.path.join(folder, "job.json"), ply, threads=a.threads,
+                                          weights=None if w == "shipped" else w, extra=extra)
+                rep = run_reconstruction(cmd, ply)
+                if "error" in rep:
+                    print(f"{tag} {name} shift {sh}: {rep['error']}")
+                    continue
+                pts = read_ply(ply)[0]
+                pts = pts[np.all((pts >= job0.bbox[:3]) & (pts <= job0.bbox[3:]), axis=1)]
+                rows.append(measure(pts, refs[name]))
+        mean = [float(np.mean([r[k] for r in rows])) for k in KEYS]
+        print(f"{tag:28s} " + " ".join(f"{v:17.3f}" for v in mean[:-1]) + f" {mean[-1]:17.0f}  ({len(rows)} runs)",
+              flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
