@@ -56,7 +56,7 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
     visibility_pass: BoolProperty(
         name="Visibility Pass",
         description="Run twice: the second run uses, for each cube, the views that see the first run's points "
-                    "(more complete around occluding objects, about twice the time)",
+                    "(more complete around occluding objects, up to twice the time)",
         default=False,
     )
     scene_up: EnumProperty(

@@ -27,8 +27,9 @@ KILL_GRACE_S = 3.0
 STAGE_SPANS = {"load": (0.0, 0.05), "select": (0.05, 0.12), "network": (0.12, 0.92),
                "extract": (0.92, 0.98), "write": (0.98, 1.0),
                # with the visibility pass (two runs, pipeline.reconstruct_two_pass)
-               "pass1_load": (0.0, 0.03), "pass1_select": (0.03, 0.06), "pass1_network": (0.06, 0.46),
-               "pass2_load": (0.46, 0.48), "pass2_select": (0.48, 0.52), "pass2_network": (0.52, 0.92)}
+               # (the second runs only the cubes holding first-pass points: about 50–65 % of them)
+               "pass1_load": (0.0, 0.03), "pass1_select": (0.03, 0.06), "pass1_network": (0.06, 0.52),
+               "pass2_load": (0.52, 0.54), "pass2_select": (0.54, 0.58), "pass2_network": (0.58, 0.92)}
 STAGE_LABELS = {"load": "Loading images", "select": "Choosing view pairs", "network": "Running SurfaceNet",
                 "extract": "Extracting points", "write": "Writing results",
                 "pass1_load": "Loading images", "pass1_select": "Choosing view pairs",
