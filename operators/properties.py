@@ -5,6 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
+from ..surfacenet_addon.job import UP_CHOICES
 from . import live, result_object
 
 _TAU = dict(name="τ", description="Probability threshold: voxels above it become points", default=0.7,
@@ -63,8 +64,8 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
         name="Scene Up",
         description="The scene's up direction, which SurfaceNet (trained on scenes standing on a ground) takes "
                     "as its own up",
-        items=[("auto", "Auto", "From the cameras' up directions (Z for upright photos of a Blender scene)"),
-               ("+z", "+Z", ""), ("-z", "-Z", ""), ("+y", "+Y", ""), ("-y", "-Y", ""), ("+x", "+X", ""), ("-x", "-X", "")],
+        items=[("auto", "Auto", "From the cameras' up directions (Z for upright photos of a Blender scene)")]
+              + [(a, a.upper(), "") for a in UP_CHOICES],
         default="auto",
     )
     replace_previous: BoolProperty(

@@ -66,7 +66,7 @@ def _compute_summary(scene):
     lines = [
         f"Grid {g[0]}×{g[1]}×{g[2]} = {est.format_count(e.voxels)} voxels",
         f"{est.format_count(e.cubes)} cubes, {len(cams)} cameras",
-        # the visibility pass runs the network twice
+        # the visibility pass runs the network at most twice
         f"≤ {est.format_seconds(e.seconds * (2 if s.visibility_pass else 1))} on CPU, ~{est.format_bytes(e.bytes)}",
     ]
     if e.too_large:

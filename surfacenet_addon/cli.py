@@ -33,6 +33,8 @@ def _progress_bar(stream=sys.stderr):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .job import UP_CHOICES
+
     p = argparse.ArgumentParser(prog="python -m surfacenet_addon", description="SurfaceNet multi-view stereo")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -66,8 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-rejection", action="store_true", help="run the network on every cube (no early rejection)")
     r.add_argument("--visibility-pass", action="store_true",
                    help="run twice: the second pass takes each cube's pairs from the views that see the first pass's "
-                        "points (more complete on occluding objects, about twice the time)")
-    r.add_argument("--up", default="auto", choices=["auto", "+x", "-x", "+y", "-y", "+z", "-z"],
+                        "points (more complete on occluding objects, 1.5–2× the time)")
+    r.add_argument("--up", default="auto", choices=["auto", *UP_CHOICES],
                    help="the scene's up, the axis the network takes as its z (auto: from the cameras' up vectors)")
     r.add_argument("--view-pair-weights", default=None, help="e, r and rejection weights (default: the shipped ones)")
     r.add_argument("--full-resolution", action="store_true",

@@ -23,6 +23,9 @@ import numpy as np
 from .camera import Camera
 from .errors import InputError
 
+#: Values of Job.up besides "auto" (network_frame.py).
+UP_CHOICES = ("+x", "-x", "+y", "-y", "+z", "-z")
+
 JOB_VERSION = 1
 
 

@@ -21,12 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .job import UP_CHOICES
+
 #: The mean camera up vector must be at least this long (1: all cameras agree) to be trusted.
 MIN_UP_AGREEMENT = 0.3
 #: Cameras whose mean viewing direction has a z component below −NADIR look down the z axis.
 NADIR = 0.7
-#: Values of Job.up besides "auto".
-UP_CHOICES = ("+x", "-x", "+y", "-y", "+z", "-z")
 
 AXIS_NAMES = ("x", "y", "z")
 

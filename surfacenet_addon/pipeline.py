@@ -104,21 +104,21 @@ class _ReusedRows:
     """The first run's candidate rows of the cubes the second run keeps (reused: (C,) bool),
     handed to the spool in cube order as the second run's own cubes come."""
 
-    def __init__(self, cache: ResultCache | None, reused: np.ndarray, nv: int):
+    def __init__(self, cache: ResultCache, reused: np.ndarray, nv: int):
         self.cache, self.reused, self.copied = cache, reused, 0
-        rows = np.flatnonzero(reused[cache.voxel_cube]) if reused.any() else np.zeros(0, np.int64)
-        self.rows = rows[np.argsort(cache.voxel_cube[rows], kind="stable")] if len(rows) else rows
-        self.row_cube = cache.voxel_cube[self.rows] if len(rows) else rows
+        rows = np.flatnonzero(reused[cache.voxel_cube])
+        self.rows = rows[np.argsort(cache.voxel_cube[rows], kind="stable")]
+        self.row_cube = cache.voxel_cube[self.rows]
         #: Bytes the first run's candidates hold in memory until release().
-        self.held = row_bytes(nv) * len(cache.voxel_coords) if reused.any() else 0
+        self.held = row_bytes(nv) * len(cache.voxel_coords)
 
     def copy(self, spool: CandidateSpool, upto: int, cube_done: np.ndarray) -> None:
         """Spool the rows of the reused cubes below index upto not yet spooled."""
         lo = self.copied
         if upto <= lo:
             return
-        if len(self.rows):
-            a, b = np.searchsorted(self.row_cube, [lo, upto])
+        a, b = np.searchsorted(self.row_cube, [lo, upto])
+        if b > a:
             sel, c = self.rows[a:b], self.cache
             spool.append(coords=c.voxel_coords[sel], cube=c.voxel_cube[sel], core=c.voxel_core[sel],
                          probs=c.voxel_pair_probs[sel], rays=c.voxel_rays[sel], colors=c.voxel_colors[sel])
@@ -470,8 +470,8 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
 
 def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
     """Run the job, then again with each cube's pairs chosen among the views that see the
-    first run's points (visibility.py) and fused by the plain mean. About twice the time;
-    the result (cache, points, report) is the second run's, with the first run's points
+    first run's points (visibility.py) and fused by the plain mean; cubes without enough
+    first-run points keep the first run's result (1.5–2× the time in all). The result (cache, points, report) is the second run's, with the first run's points
     and seconds under report["visibility_pass"]. Not on a shard: the second run needs all
     of the first run's points."""
     options = options or RunOptions()
