@@ -52,8 +52,9 @@ def parse_args(args: list[str]) -> argparse.Namespace:
     p.add_argument("--adaptive", action="store_true", help="use the adaptive threshold (β = 6 unless --beta)")
     p.add_argument("--nv", type=int, help="view pairs fused per cube (N_v)")
     p.add_argument("--selected-only", action="store_true", help="only the cameras selected in the file")
-    p.add_argument("--visibility-pass", action="store_true",
-                   help="run twice, the second run's view pairs from the views that see the first run's points")
+    p.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, default=None,
+                   help="run twice, the second run's view pairs from the views that see the first run's points "
+                        "(default: the panel's Visibility Pass, on in a new scene)")
     p.add_argument("--up", choices=("auto", "+x", "-x", "+y", "-y", "+z", "-z"),
                    help="the scene's up for the network (default: the panel's Scene Up, auto: from the cameras)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="where the network runs")
@@ -134,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         nv=p.nv if args.nv is None else args.nv,
     )
     opts.selected_only = opts.selected_only or args.selected_only
-    opts.visibility_pass = opts.visibility_pass or args.visibility_pass
+    opts.visibility_pass = opts.visibility_pass if args.visibility_pass is None else args.visibility_pass
     opts.up = args.up or opts.up
     opts.replace = opts.replace or args.replace
 

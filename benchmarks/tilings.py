@@ -8,9 +8,12 @@ voxels before the scene's own box (the voxel lattice stays the same); the points
 inside the scene's own box, which its reference covers.
 
     PYTHONPATH=. .venv-backend/bin/python benchmarks/tilings.py WEIGHTS [WEIGHTS ...] \
-        [--scenes runs/cycles_val] [--shifts 0,13] [--out runs/tilings] [--threads 2] [-- EXTRA RECONSTRUCT FLAGS]
+        [--scenes runs/cycles_val] [--shifts 0,13] [--out runs/tilings] [--threads 2] [--ablation] \
+        [-- EXTRA RECONSTRUCT FLAGS]
 
-Prints per weights file the mean over scenes and shifts (voxels; F at one voxel).
+Prints per weights file the mean over scenes and shifts (voxels; F at one voxel). With
+--ablation, also the paper's post-processing ablation (τ × γ, adaptive β, N_v; validate.py's
+settings) re-extracted from every run's result cache and averaged the same way.
 """
 from __future__ import annotations
 
@@ -25,7 +28,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
-from validate import Reference, find_scenes, measure, reconstruct_command, run_reconstruction  # noqa: E402
+from validate import (Reference, ablation_settings, find_scenes, measure, reconstruct_command,  # noqa: E402
+                      run_reconstruction, setting_label)
 
 from surfacenet_addon.job import load_job  # noqa: E402
 from surfacenet_addon.ply import read_ply  # noqa: E402
@@ -46,6 +50,22 @@ def shifted_job(job, shift: int):
     return out
 
 
+def inside(points: np.ndarray, bbox: np.ndarray) -> np.ndarray:
+    return points[np.all((points >= bbox[:3]) & (points <= bbox[3:]), axis=1)]
+
+
+def ablate(cache_path: str, ref: Reference, bbox: np.ndarray, settings: list[dict], nv: int) -> list[dict]:
+    """Each setting re-extracted from one run's cache (no network), scored inside `bbox`."""
+    from surfacenet_addon.job import Params
+    from surfacenet_addon.result_cache import load_cache
+    from surfacenet_addon.surface_extraction import Extractor
+
+    ex = Extractor(load_cache(cache_path))
+    return [measure(inside(ex.extract(Params(tau=s["tau"], gamma=s["gamma"], beta=s["beta"],
+                                             nv=s.get("nv") or nv)).points, bbox), ref)
+            for s in settings]
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     extra = argv[argv.index("--") + 1:] if "--" in argv else []
@@ -56,6 +76,7 @@ def main(argv=None) -> int:
     ap.add_argument("--shifts", default="0,13")
     ap.add_argument("--out", default=os.path.join(ROOT, "runs", "tilings"))
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--ablation", action="store_true", help="τ × γ, β and N_v from each run's cache")
     a = ap.parse_args(argv)
     shifts = [int(x) for x in a.shifts.split(",")]
     scenes = find_scenes(a.scenes)
@@ -63,7 +84,7 @@ def main(argv=None) -> int:
     print(f"{'weights':28s} " + " ".join(f"{k.replace('_vox', ''):>17s}" for k in KEYS))
     for w in a.weights:
         tag = os.path.splitext(os.path.basename(w))[0] if w != "shipped" else "shipped"
-        rows = []
+        rows, abl = [], []
         for scene in scenes:
             name = os.path.basename(scene)
             job0 = load_job(os.path.join(scene, "job.json"))
@@ -80,13 +101,21 @@ def main(argv=None) -> int:
                 if "error" in rep:
                     print(f"{tag} {name} shift {sh}: {rep['error']}")
                     continue
-                pts = read_ply(ply)[0]
-                pts = pts[np.all((pts >= job0.bbox[:3]) & (pts <= job0.bbox[3:]), axis=1)]
-                rows.append(measure(pts, refs[name]))
-        mean = [float(np.mean([r[k] for r in rows])) for k in KEYS]
-        print(f"{tag:28s} " + " ".join(f"{v:17.3f}" for v in mean[:-1]) + f" {mean[-1]:17.0f}  ({len(rows)} runs)",
-              flush=True)
+                rows.append(measure(inside(read_ply(ply)[0], job0.bbox), refs[name]))
+                if a.ablation:
+                    abl.append(ablate(os.path.splitext(ply)[0] + ".npz", refs[name], job0.bbox,
+                                      ablation_settings(), job0.params.nv))
+        print_row(tag, rows)
+        for i, setting in enumerate(ablation_settings() if abl else []):
+            print_row("  " + setting_label(setting), [runs[i] for runs in abl])
     return 0
+
+
+def print_row(label: str, rows: list[dict]) -> None:
+    """The mean of `rows` over scenes and shifts (a NaN where some run had no points)."""
+    mean = [float(np.mean([r[k] for r in rows])) for k in KEYS]
+    print(f"{label:28s} " + " ".join(f"{v:17.3f}" for v in mean[:-1]) + f" {mean[-1]:17.0f}  ({len(rows)} runs)",
+          flush=True)
 
 
 if __name__ == "__main__":

@@ -53,10 +53,12 @@ DEFAULT_NERF = os.path.join(ROOT, "..", "shared", "data", "nerf_synthetic_lego")
 
 METHODS = ("trained", "untrained", "photo-consistency")
 #: Trained runs with other view-pair settings: extra reconstruct flags per method.
+#: `trained` is the default (with the visibility pass); the view-pair comparisons (issue 4)
+#: are of one run, where the pairs and fusion under test choose every cube's pairs.
 VARIANTS = {
-    "trained-mean": ["--fusion", "mean"],
-    "trained-geometric": ["--pairs", "geometric", "--fusion", "mean", "--no-rejection"],
-    "trained-visibility": ["--visibility-pass"],
+    "trained-single": ["--no-visibility-pass"],
+    "trained-mean": ["--no-visibility-pass", "--fusion", "mean"],
+    "trained-geometric": ["--no-visibility-pass", "--pairs", "geometric", "--fusion", "mean", "--no-rejection"],
 }
 #: Methods that also get a row at their best τ × γ (tuned on their own cache, per scene).
 BASELINES = ("untrained", "photo-consistency")

@@ -57,8 +57,8 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
     visibility_pass: BoolProperty(
         name="Visibility Pass",
         description="Run twice: the second run uses, for each cube, the views that see the first run's points "
-                    "(more complete around occluding objects, up to twice the time)",
-        default=False,
+                    "(much more complete, 1.5–1.7× the time; off for a quick look)",
+        default=True,
     )
     scene_up: EnumProperty(
         name="Scene Up",

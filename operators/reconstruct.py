@@ -44,7 +44,7 @@ class RunOptions:
     replace: bool = False
     radius: float = 0.0
     """Displayed point radius (0: half the voxel size)."""
-    visibility_pass: bool = False
+    visibility_pass: bool = True
     """Run twice (pipeline.reconstruct_two_pass)."""
     up: str = "auto"
     """The scene's up for the network (Job.up)."""

@@ -66,9 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--fusion", default="learned", choices=["learned", "mean"],
                    help="fuse the pairs with the learned weights or the plain mean")
     r.add_argument("--no-rejection", action="store_true", help="run the network on every cube (no early rejection)")
-    r.add_argument("--visibility-pass", action="store_true",
+    r.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, default=None,
                    help="run twice: the second pass takes each cube's pairs from the views that see the first pass's "
-                        "points (more complete on occluding objects, 1.5–2× the time)")
+                        "points (more complete, 1.5–1.7× the time). On by default, off on a shard")
     r.add_argument("--up", default="auto", choices=["auto", *UP_CHOICES],
                    help="the scene's up, the axis the network takes as its z (auto: from the cameras' up vectors)")
     r.add_argument("--view-pair-weights", default=None, help="e, r and rejection weights (default: the shipped ones)")
@@ -135,7 +135,12 @@ def cmd_reconstruct(a) -> int:
         assert len(shard) == 2
     except (ValueError, AssertionError):
         raise SurfaceNetError(f"--shard must look like I/N (e.g. 0/4), got {a.shard!r}") from None
-    job.visibility_pass = bool(a.visibility_pass)
+    # The second run needs the whole first pass, so a shard runs one pass unless asked for
+    # both (then reconstruct_two_pass says why it cannot).
+    job.visibility_pass = a.visibility_pass if a.visibility_pass is not None else shard[1] == 1
+    if a.visibility_pass is None and shard[1] > 1 and not a.quiet:
+        print("a shard runs without the visibility pass (it needs the whole first pass); "
+              "compare the merged result with a --no-visibility-pass run", file=sys.stderr)
     job.up = a.up
     rec = reconstruct(
         job,

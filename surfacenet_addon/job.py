@@ -76,9 +76,10 @@ class Job:
     """Output paths (relative ones resolve against base_dir)."""
     base_dir: str = "."
     """Folder that relative paths resolve against."""
-    visibility_pass: bool = False
+    visibility_pass: bool = True
     """Run twice, the second run's pairs from the views that see the first run's points
-    (pipeline.reconstruct_two_pass)."""
+    (pipeline.reconstruct_two_pass). On by default: 1.5–1.7× the time for a much more
+    complete result (docs/MODEL_CARD.md); a sharded run must turn it off."""
     up: str = "auto"
     """The scene's up for the network (network_frame.py): auto (from the cameras) or a grid
     axis such as +z or -x."""
@@ -153,7 +154,7 @@ def job_from_json(d: dict, base_dir: str) -> Job:
         weights=d.get("weights"),
         outputs=outputs,
         base_dir=base_dir,
-        visibility_pass=bool(d.get("visibility_pass", False)),
+        visibility_pass=bool(d.get("visibility_pass", True)),
         up=str(d.get("up", "auto")),
     )
 

@@ -92,12 +92,26 @@ class RunOptions:
 
 
 @dataclass
+class JobPlan:
+    """What a run planned before the network: its cubes and geometric pairs (plan_cubes) and
+    its learned pairs, weights and rejection (plan_job_pairs). Both runs of the visibility
+    pass plan the same job, so the second takes the first's plan instead of embedding every
+    (cube, view) again."""
+
+    cubes: tuple
+    """plan_cubes' (grid, origins, pairs, weights, counts)."""
+    pairs: "PairPlan"
+    """plan_job_pairs' result for those cubes."""
+
+
+@dataclass
 class FirstPass:
     """What the second run of the visibility pass takes over from the first. The second run
     sets cache to None once it has copied what it keeps, so that the first run's candidates
     do not stay in memory beside its own."""
 
     cache: "ResultCache | None"
+    plan: JobPlan | None = None
 
 
 class _ReusedRows:
@@ -135,6 +149,8 @@ class Reconstruction:
     cache: ResultCache
     surface: object
     report: dict
+    plan: JobPlan | None = None
+    """The run's plan (for the visibility pass's second run)."""
 
 
 def _available_memory() -> float:
@@ -263,7 +279,9 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
 
     t0 = time.perf_counter()
     progress("select", 0, 1)
-    grid, origins, pairs, weights, counts = plan_cubes(job, options.pair_rule)
+    planned = options.first_pass.plan if options.first_pass is not None else None
+    cubes = planned.cubes if planned is not None else plan_cubes(job, options.pair_rule)
+    grid, origins, pairs, weights, counts = cubes
     progress("select", 1, 1)
     s, nv = job.cube_size, job.params.nv
     # From here on the cameras are those of the photos as the network sees them.
@@ -323,8 +341,12 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     # Learned pairs and weights, early rejection: rejected cubes leave the plan (and the
     # cache) like the unseen ones, so every shard still plans the same cubes.
     t0 = time.perf_counter()
-    plan = plan_job_pairs(cameras, workers[0][2], grid, origins, s, nv, (pairs, weights), options.pairs,
-                          options.fusion, options.rejection, options.view_pair_weights, options.pair_rule, log)
+    if planned is not None:
+        plan = planned.pairs
+    else:
+        plan = plan_job_pairs(cameras, workers[0][2], grid, origins, s, nv, (pairs, weights), options.pairs,
+                              options.fusion, options.rejection, options.view_pair_weights, options.pair_rule, log)
+    job_plan = JobPlan(cubes=cubes, pairs=plan)
     origins, pairs, weights = origins[plan.keep], plan.pairs[plan.keep], plan.weights[plan.keep]
     repaired = None
     reused = np.zeros(len(origins), bool)
@@ -376,10 +398,12 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
         for bi, results in _map_in_order(run_batch, mine, len(workers), cancel):
             b_idx = batches[bi]
             t_rays = time.perf_counter()  # the candidates' rays, core flags and the spool
-            if kept:
-                kept.copy(spool, int(b_idx[0]), cube_done)  # the rows stay in cube order
-            cube_done[b_idx] = True
             for c, cand in zip(b_idx, results):
+                # A batch's cubes need not be consecutive (reused cubes lie between them): the
+                # reused rows before each cube go first, so the rows stay in cube order, which
+                # the extraction's cache-sized blocks rely on (thinning._cube_blocks).
+                if kept:
+                    kept.copy(spool, int(c), cube_done)
                 if cand is None:
                     continue
                 local, probs, colors = cand
@@ -392,6 +416,7 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
                     rays=candidate_rays(cameras, grid.centers(coords), pairs[c]),
                     colors=colors,
                 )
+            cube_done[b_idx] = True
             lap("rays", t_rays)
             done = int(cube_done[todo].sum())
             if need + max(held, candidate_memory(spool.nbytes)) > budget:
@@ -465,26 +490,27 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
         "seconds": timings,
     }
     report["seconds"]["total"] = round(time.perf_counter() - t_start, 3)
-    return Reconstruction(cache=cache, surface=surface, report=report)
+    return Reconstruction(cache=cache, surface=surface, report=report, plan=job_plan)
 
 
 def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
     """Run the job, then again with each cube's pairs chosen among the views that see the
     first run's points (visibility.py) and fused by the plain mean; cubes without enough
-    first-run points keep the first run's result (1.5–2× the time in all). The result (cache, points, report) is the second run's, with the first run's points
+    first-run points keep the first run's result (1.5–1.7× the time in all). The result (cache, points, report) is the second run's, with the first run's points
     and seconds under report["visibility_pass"]. Not on a shard: the second run needs all
     of the first run's points."""
     options = options or RunOptions()
     if options.shard[1] > 1:
-        raise InputError("the visibility pass needs the whole first pass: it cannot run on a shard")
+        raise InputError("the visibility pass needs the whole first pass: it cannot run on a shard "
+                         "(turn it off: --no-visibility-pass, job.visibility_pass = False)")
     log = log or (lambda m: None)
     progress = progress or (lambda *a: None)
     # Stages of the two runs get names of their own (pass1_network, pass2_network, ...), so
     # that a progress bar keyed by stage (operators/worker_run.STAGE_SPANS) moves through
     # both; the second run's extraction and writing keep theirs.
     first = _reconstruct_once(job, options, lambda st, d, t: progress(f"pass1_{st}", d, t), log, cancel)
-    points, first_s = first.surface.points, first.report["seconds"]["total"]
-    carried = FirstPass(cache=first.cache)
+    points, first_secs = first.surface.points, first.report["seconds"]
+    carried = FirstPass(cache=first.cache, plan=first.plan)
     del first  # the second run frees the cache once it has copied the cubes it reuses
     log(f"visibility pass: {len(points):,} first-pass points choose the views")
     second = _reconstruct_once(job, dataclasses.replace(options, visible_points=points, fusion="mean",
@@ -492,8 +518,13 @@ def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=N
                          lambda st, d, t: progress(st if st in ("extract", "write") else f"pass2_{st}", d, t),
                          log, cancel)
     rep = second.report
-    rep["visibility_pass"].update({"first_pass_points": int(len(points)), "first_pass_seconds": first_s})
-    rep["seconds"]["total"] = round(rep["seconds"]["total"] + first_s, 3)
+    second_secs = rep["seconds"]
+    rep["visibility_pass"].update({"first_pass_points": int(len(points)), "first_pass_seconds": first_secs["total"],
+                                   "second_pass_seconds": second_secs["total"],
+                                   "first_pass_stages": dict(first_secs)})
+    # The stages' seconds are the two runs' sums, so that the breakdown covers the whole job.
+    rep["seconds"] = {k: round(first_secs.get(k, 0.0) + second_secs.get(k, 0.0), 3)
+                      for k in dict.fromkeys([*first_secs, *second_secs])}
     return second
 
 

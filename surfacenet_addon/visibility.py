@@ -12,13 +12,18 @@ the plain mean.
 Measured on the Cycles validation scenes (docs/MODEL_CARD.md): F@1 voxel 0.578 → 0.66, the
 objects' surface within a voxel 31 % → 44 %, for a second network pass.
 
-numpy only.
+numpy and OpenCV (a 3×3 minimum filter).
 """
 from __future__ import annotations
 
+from itertools import product
+
+import cv2
 import numpy as np
 
+from .camera import pixel_ids
 from .view_pairs import PairRule, pair_angles, select_pairs
+from .volume import cube_margin
 
 #: Depth slack of the visibility test, in voxels: first-pass surfaces are a voxel or two thick.
 DEPTH_TOLERANCE_VOX = 2.0
@@ -27,26 +32,25 @@ MIN_POINTS = 20
 
 
 def _pixels(camera, points: np.ndarray):
-    """Pixel (u, v), depth z and in-image mask of points in camera."""
-    uv, z = camera.project(points)
-    u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-    ok = (z > 0) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-    return u, v, z, ok
+    """Linear pixel id v·W + u of points in camera (−1 behind it or outside the image) and
+    their depth along its +z."""
+    p, r, t = points, camera.R[2], camera.t[2]
+    return pixel_ids(p, camera.K, camera.R, camera.t, camera.width, camera.height), \
+        p[:, 0] * r[0] + p[:, 1] * r[1] + p[:, 2] * r[2] + t
 
 
 def splat_depth(camera, points: np.ndarray, pixels=None) -> np.ndarray:
     """(H, W) depth of the nearest point on each pixel, spread to the 3×3 neighbours (the
     points are about a voxel apart, which can leave pixels between them); inf where none.
     pixels: _pixels(camera, points) if the caller has it already."""
-    u, v, z, ok = pixels if pixels is not None else _pixels(camera, points)
+    ids, z = pixels if pixels is not None else _pixels(camera, np.asarray(points, np.float64))
     H, W = camera.height, camera.width
-    depth = np.full((H + 2, W + 2), np.inf)
-    np.minimum.at(depth, (v[ok] + 1, u[ok] + 1), z[ok])
-    out = depth[1:-1, 1:-1].copy()
-    for dy in (0, 1, 2):
-        for dx in (0, 1, 2):
-            np.minimum(out, depth[dy : dy + H, dx : dx + W], out=out)
-    return out
+    depth = np.full(H * W, np.inf)
+    ok = ids >= 0
+    np.minimum.at(depth, ids[ok], z[ok])
+    # The 3×3 minimum is an erosion; outside the image counts as empty (inf).
+    return cv2.erode(depth.reshape(H, W), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                     borderValue=float("inf"))
 
 
 def visible_fractions(cameras, points: np.ndarray, grid, origins: np.ndarray, s: int,
@@ -60,35 +64,70 @@ def visible_fractions(cameras, points: np.ndarray, grid, origins: np.ndarray, s:
     points = np.asarray(points, np.float64).reshape(-1, 3)
     C, V = len(origins), len(cameras)
     visible = np.zeros((C, V))
-    members = cube_members(points, grid, origins, s)
-    counts = np.array([len(m) for m in members], np.int64)
+    owner, rows = cube_memberships(points, grid, origins, s)
+    counts = np.bincount(owner, minlength=C).astype(np.int64)
     if not counts.any():
         return visible, counts
-    rows = np.concatenate(members)  # (cube, point) memberships, cube after cube
-    owner = np.repeat(np.arange(C), counts)
     for v, cam in enumerate(cameras):
-        px = _pixels(cam, points)
-        depth = splat_depth(cam, points, px)
-        u, w, z, ok = px
+        ids, z = px = _pixels(cam, points)
+        depth = splat_depth(cam, points, px).reshape(-1)
+        ok = ids >= 0
         seen = np.zeros(len(points), bool)
-        seen[ok] = z[ok] <= depth[w[ok], u[ok]] + tol_vox * grid.voxel_size
+        seen[ok] = z[ok] <= depth[ids[ok]] + tol_vox * grid.voxel_size
         visible[:, v] = np.bincount(owner, weights=seen[rows], minlength=C) / np.maximum(counts, 1)
     return visible, counts
 
 
-def cube_members(points: np.ndarray, grid, origins: np.ndarray, s: int) -> list:
-    """For each cube, the indices of the points whose voxel lies in it (whole cube, margins
-    included: neighbouring cubes overlap, so a point can belong to several)."""
-    vox = np.floor((points - grid.origin) / grid.voxel_size + 0.5).astype(np.int64)
+def cube_memberships(points: np.ndarray, grid, origins: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every (cube, point) pair where the point's voxel lies in the cube (whole cube, margins
+    included: neighbouring cubes overlap, so a point can belong to several), as owner (M,)
+    cube and rows (M,) point indices, cube after cube and points ascending within a cube."""
+    vox = np.floor((np.asarray(points) - grid.origin) / grid.voxel_size + 0.5).astype(np.int64)
+    origins = np.asarray(origins, np.int64).reshape(-1, 3)
+    core = s - 2 * cube_margin(s)
+    low = origins.min(0) if len(origins) else np.zeros(3, np.int64)
+    if len(origins) == 0 or len(vox) == 0 or np.any((origins - low) % core):
+        return _memberships_by_cube(vox, origins, s)
+    # The pipeline's cubes lie on a lattice of stride `core` (volume.tile_cubes): each voxel
+    # falls in the cube of its lattice cell and the ones just before it on each axis.
+    cell = (origins - low) // core
+    lut = np.full(cell.max(0) + 1, -1, np.int64)
+    lut[tuple(cell.T)] = np.arange(len(origins))
+    base = (vox - low) // core
+    reach = -(-s // core) - 1  # earlier cells whose cube can still reach a voxel
+    owners, rows = [], []
+    for back in product(range(reach + 1), repeat=3):
+        c = base - np.asarray(back)
+        o = low + c * core
+        ok = np.all((c >= 0) & (c < lut.shape) & (vox >= o) & (vox < o + s), axis=1)
+        idx = np.flatnonzero(ok)
+        cube = lut[tuple(c[idx].T)]
+        owners.append(cube[cube >= 0])
+        rows.append(idx[cube >= 0])
+    owner, rows = np.concatenate(owners), np.concatenate(rows)
+    order = np.lexsort((rows, owner))
+    return owner[order], rows[order]
+
+
+def _memberships_by_cube(vox: np.ndarray, origins: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """cube_memberships for cubes anywhere (not on a lattice), one cube at a time."""
     order = np.argsort(vox[:, 0], kind="stable")
     xs = vox[order, 0]
     out = []
-    for o in np.asarray(origins, np.int64):
+    for o in origins:
         a, b = np.searchsorted(xs, o[0]), np.searchsorted(xs, o[0] + s)
         idx = order[a:b]
         rel = vox[idx, 1:] - o[1:]
-        out.append(idx[np.all((rel >= 0) & (rel < s), axis=1)])
-    return out
+        out.append(np.sort(idx[np.all((rel >= 0) & (rel < s), axis=1)]))
+    owner = np.repeat(np.arange(len(origins)), [len(m) for m in out])
+    return owner.astype(np.int64), (np.concatenate(out) if out else np.zeros(0, np.int64)).astype(np.int64)
+
+
+def cube_members(points: np.ndarray, grid, origins: np.ndarray, s: int) -> list:
+    """For each cube, the indices of the points whose voxel lies in it (cube_memberships
+    split by cube)."""
+    owner, rows = cube_memberships(points, grid, origins, s)
+    return np.split(rows, np.searchsorted(owner, np.arange(1, len(np.asarray(origins).reshape(-1, 3)))))
 
 
 def visibility_pairs(cameras, points: np.ndarray, grid, origins: np.ndarray, s: int, nv: int,

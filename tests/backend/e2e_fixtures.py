@@ -10,12 +10,16 @@ from surfacenet_addon.synthetic_scene import write_scene
 from surfacenet_addon.weights import save_weights
 
 
-def tiny_scene(root, n_views=8, size=(96, 72), voxel_size=0.08) -> Job:
-    """A held-out generated scene, small enough that a run takes a few seconds."""
+def tiny_scene(root, n_views=8, size=(96, 72), voxel_size=0.08, visibility_pass=False) -> Job:
+    """A held-out generated scene, small enough that a run takes a few seconds. One run by
+    default (the product's default is two, Job.visibility_pass): most tests look at one run's
+    machinery, and test_visibility.py at the second."""
     path = os.path.join(str(root), "scene")
     if not os.path.exists(os.path.join(path, "job.json")):
         write_scene(path, n_views=n_views, size=size, voxel_size=voxel_size)
-    return load_job(path)
+    job = load_job(path)
+    job.visibility_pass = visibility_pass
+    return job
 
 
 def untrained_weights(root, width=0.25) -> str:

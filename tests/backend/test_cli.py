@@ -45,6 +45,7 @@ def test_reconstruct_and_evaluate_a_generated_scene(tmp_path):
     report = json.load(open(rep))
     assert report["points"] == len(pts)
     assert report["params"]["nv"] == 2 and report["precision"] in ("bfloat16", "float32")
+    assert "first_pass_seconds" in report["visibility_pass"]  # two runs by default
     assert os.path.exists(tmp_path / "out" / "points.npz")
     if len(pts):
         lo, hi = job.bbox[:3], job.bbox[3:]
@@ -80,3 +81,8 @@ def test_reconstruct_reports_bad_input_cleanly(tmp_path):
     r = run_cli("reconstruct", str(tmp_path / "scene" / "job.json"), "--visibility-pass", "--shard", "1/2",
                 "--weights", untrained_weights(tmp_path), "--out", str(tmp_path / "y.ply"))
     assert r.returncode == 2 and "cannot run on a shard" in r.stderr and not (tmp_path / "y.ply").exists()
+    # unasked, a shard runs one pass and says so
+    r = run_cli("reconstruct", str(tmp_path / "scene" / "job.json"), "--shard", "1/2", "--nv", "2",
+                "--weights", untrained_weights(tmp_path), "--out", str(tmp_path / "z.ply"))
+    assert r.returncode == 0 and "a shard runs without the visibility pass" in r.stderr, r.stderr
+    assert "visibility_pass" not in json.load(open(tmp_path / "z.report.json"))

@@ -17,6 +17,7 @@ def test_three_shards_merge_to_the_single_run(tmp_path):
     job = tiny_scene(tmp_path, n_views=6, voxel_size=0.05)
     job.weights = untrained_weights(tmp_path)
     job.params.tau, job.params.gamma = 0.5, 0.5
+    assert job.visibility_pass is False  # shards run one pass (the CLI turns the pass off)
     opts = dict(cubes_per_batch=1, threads=2)
     single = reconstruct(job, RunOptions(**opts))
     parts = [reconstruct(job, RunOptions(shard=(i, 3), **opts)) for i in range(3)]

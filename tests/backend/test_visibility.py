@@ -1,6 +1,9 @@
 """The visibility pass: depth splats, which views see a cube's first-pass points, the pairs
 chosen from them, and the two-pass run end to end."""
+import json
+
 import numpy as np
+import pytest
 import torch
 
 from surfacenet_addon.camera import Camera
@@ -59,6 +62,23 @@ def test_overlapping_cubes_share_their_points():
     assert [len(m) for m in members] == [1, 1, 0]
 
 
+def test_lattice_memberships_equal_the_cube_by_cube_ones():
+    """The pipeline's cubes (a lattice, some left out, in any order) take the fast path; it
+    must give the same (cube, point) pairs as testing every cube on its own."""
+    from surfacenet_addon.visibility import _memberships_by_cube, cube_memberships
+    from surfacenet_addon.volume import tile_cubes
+
+    grid = make_grid((0, 0, 0, 3.0, 2.0, 1.5), 0.05)
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-0.2, 3.2, (5000, 3)) * [1, 2 / 3, 0.5]
+    origins = tile_cubes(grid, 16)
+    origins = origins[rng.permutation(len(origins))[: len(origins) * 2 // 3]]
+    owner, rows = cube_memberships(pts, grid, origins, 16)
+    vox = np.floor((pts - grid.origin) / grid.voxel_size + 0.5).astype(np.int64)
+    want = _memberships_by_cube(vox, origins.astype(np.int64), 16)
+    assert len(owner) > len(pts) // 2 and np.array_equal(owner, want[0]) and np.array_equal(rows, want[1])
+
+
 def test_pairs_come_from_the_views_that_see_the_points():
     grid = make_grid((-0.8, -0.4, -0.4, 0.8, 0.4, 0.4), 0.1)
     pts = np.concatenate([plane(-0.4), plane(0.4)])
@@ -76,12 +96,21 @@ def test_pairs_come_from_the_views_that_see_the_points():
     assert (pairs[2] == -1).all() and (weights[2] == 0).all()
 
 
-def test_two_pass_run_repairs_the_cubes_with_first_pass_points(tmp_path):
+def test_two_pass_run_repairs_the_cubes_with_first_pass_points(tmp_path, monkeypatch):
+    from surfacenet_addon import pipeline
+
+    calls = []
+    plan = pipeline.plan_job_pairs
+    monkeypatch.setattr(pipeline, "plan_job_pairs", lambda *a, **k: calls.append(1) or plan(*a, **k))
     job = tiny_scene(tmp_path)  # the shipped weights find a surface in it
     rec = reconstruct_two_pass(job, RunOptions(threads=1))
     vp = rec.report["visibility_pass"]
     assert vp["first_pass_points"] > 100 and vp["cubes_repaired"] > 0
-    assert rec.report["seconds"]["total"] > vp["first_pass_seconds"] > 0
+    assert len(calls) == 1  # the second run takes the first's learned pairs instead of planning again
+    # the breakdown covers both runs
+    secs = rec.report["seconds"]
+    assert secs["total"] == pytest.approx(vp["first_pass_seconds"] + vp["second_pass_seconds"], abs=0.01)
+    assert vp["first_pass_seconds"] > 0 and vp["second_pass_seconds"] > 0
     assert len(rec.surface.points) > 0
     assert rec.cache.cube_done.all() and rec.report["cubes_processed"] == rec.cache.n_cubes
 
@@ -108,14 +137,42 @@ def test_cubes_the_second_pass_leaves_alone_keep_the_first_runs_candidates(tmp_p
     assert np.all(np.diff(two.voxel_cube) >= 0)  # rows stay in cube order
 
 
+def test_rows_stay_in_cube_order_when_a_batch_skips_reused_cubes(tmp_path):
+    """First-pass points in every other cube: the second run's batch holds cubes 0 and 2, the
+    reused 1 and 3 lie between and after them, and their rows must still come in cube order
+    (the extraction's cache-sized blocks need it: thinning._cube_blocks)."""
+    from surfacenet_addon.pipeline import FirstPass, reconstruct
+
+    job = tiny_scene(tmp_path)
+    first = reconstruct(job, RunOptions(threads=1))
+    c = first.cache
+    assert c.n_cubes == 4
+    grid, s = first.plan.cubes[0], job.cube_size
+    # a level patch of points in the middle of the part of cubes 0 and 2 inside the volume
+    lo, hi = np.maximum(c.cube_origins[[0, 2]], 0), np.minimum(c.cube_origins[[0, 2]] + s, grid.shape)
+    g = np.linspace(-3, 3, 15) * c.voxel_size
+    patch = np.stack([*(a.ravel() for a in np.meshgrid(g, g)), np.zeros(g.size**2)], 1)
+    pts = np.concatenate([c.origin + (a + b - 1) / 2 * c.voxel_size + patch for a, b in zip(lo, hi)])
+    second = reconstruct(job, RunOptions(threads=1, cubes_per_batch=4, visible_points=pts, fusion="mean",
+                                         first_pass=FirstPass(cache=c, plan=first.plan)))
+    vp = second.report["visibility_pass"]
+    assert (vp["cubes_repaired"], vp["cubes_reused"]) == (2, 2)
+    cubes = second.cache.voxel_cube
+    assert {0, 1, 2, 3} <= set(np.unique(cubes).tolist()) and np.all(np.diff(cubes) >= 0)
+
+
 def test_the_job_file_carries_the_visibility_pass(tmp_path):
     from surfacenet_addon.job import load_job
 
-    job = tiny_scene(tmp_path)
-    assert job.visibility_pass is False
-    job.visibility_pass = True
+    job = load_job(str(tiny_scene(tmp_path).base_dir))
+    assert job.visibility_pass is True  # on by default, in a job file that does not say
+    job.visibility_pass = False
     job.save(str(tmp_path / "job.json"))
-    assert load_job(str(tmp_path / "job.json")).visibility_pass is True
+    assert load_job(str(tmp_path / "job.json")).visibility_pass is False
+    d = json.load(open(tmp_path / "job.json"))
+    del d["visibility_pass"]
+    json.dump(d, open(tmp_path / "old.json", "w"))
+    assert load_job(str(tmp_path / "old.json")).visibility_pass is True
 
 
 def test_two_pass_stages_have_names_of_their_own(tmp_path):

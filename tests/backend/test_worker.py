@@ -61,7 +61,8 @@ def test_run_streams_progress_and_writes_outputs(scene_dir, tmp_path):
     assert rc == 0, err
     kinds = [e["event"] for e in events]
     assert kinds[-1] == "done"
-    prog = [e for e in events if e["event"] == "progress" and e["stage"] == "network"]
+    # the job's default runs twice (the visibility pass): pass1_network, pass2_network
+    prog = [e for e in events if e["event"] == "progress" and e["stage"] == "pass1_network"]
     assert prog and prog[-1]["done"] == prog[-1]["total"] > 0
     assert all(set(e) >= {"done", "total", "eta_s"} for e in prog)
     done = events[-1]
@@ -89,7 +90,7 @@ def test_signal_mid_run_leaves_nothing_half_written(scene_dir, tmp_path, sig, ex
     # Wait for the first network progress event, then stop it.
     for line in p.stdout:
         e = decode(line)
-        if e and e["event"] == "progress" and e["stage"] == "network":
+        if e and e["event"] == "progress" and e["stage"].endswith("network"):
             break
     p.send_signal(sig)
     rest = p.stdout.read()

@@ -103,7 +103,7 @@ def test_cancel_real_worker(scene, addon, prefs):
     run = rc.start_run(prepared, cfg)
     pid = run.proc.pid
     t0 = time.monotonic()
-    while run.stage != "network" and not run.finished and time.monotonic() - t0 < 120:
+    while not str(run.stage).endswith("network") and not run.finished and time.monotonic() - t0 < 120:
         run.poll()
         time.sleep(0.05)
     assert not run.finished, "finished before it could be cancelled"
@@ -150,21 +150,26 @@ def test_batch_failure_exit_code(rendered, tmp_path):
 
 @needs_ply
 def test_batch_visibility_pass(rendered, addon, tmp_path):
-    """--visibility-pass reaches the worker through the job: two runs, the report says so."""
+    """The visibility pass (on by default) reaches the worker through the job: two runs, the
+    report says so; --no-visibility-pass runs once."""
     import glob
     import json
 
     blend, weights = rendered
-    out_ply = tmp_path / "points.ply"
-    cmd = [sys.executable, os.path.join(ROOT, "batch_reconstruct.py"), "--blend", blend, "--voxel-size", "0.05",
-           "--nv", "2", "--device", "cpu", "--backend-python", BACKEND_PYTHON, "--visibility-pass",
-           "--cache-dir", str(tmp_path / "cache"), "--out", str(out_ply)]
-    if weights:
-        cmd += ["--weights", weights]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
-    reports = glob.glob(str(tmp_path / "cache" / "*" / "report.json"))
-    assert len(reports) == 1
-    with open(reports[0]) as f:
-        vp = json.load(f)["visibility_pass"]
-    assert vp["first_pass_seconds"] > 0 and vp["cubes_repaired"] >= 0
+    for flag, cache in (([], "two"), (["--no-visibility-pass"], "one")):
+        cmd = [sys.executable, os.path.join(ROOT, "batch_reconstruct.py"), "--blend", blend, "--voxel-size", "0.05",
+               "--nv", "2", "--device", "cpu", "--backend-python", BACKEND_PYTHON, *flag,
+               "--cache-dir", str(tmp_path / cache), "--out", str(tmp_path / f"{cache}.ply")]
+        if weights:
+            cmd += ["--weights", weights]
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        reports = glob.glob(str(tmp_path / cache / "*" / "report.json"))
+        assert len(reports) == 1
+        with open(reports[0]) as f:
+            report = json.load(f)
+        if cache == "two":
+            vp = report["visibility_pass"]
+            assert vp["first_pass_seconds"] > 0 and vp["cubes_repaired"] >= 0
+        else:
+            assert "visibility_pass" not in report

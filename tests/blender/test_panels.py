@@ -65,15 +65,15 @@ def test_main_panel_with_scene(empty_scene, addon, tmp_path):
     assert any(t.startswith("A voxel spans ") and t.endswith(" px in the photos") for t in labels), labels
     assert ("operator", "surfacenet.reconstruct") in log and ("prop", "visibility_pass") in log
     assert ("prop", "scene_up") in log
-    # with the visibility pass the time estimate doubles
+    # without the visibility pass (on by default) the time estimate halves
     empty_scene.surfacenet.voxel_size = 0.01  # enough cubes for a time above zero
 
     def estimate_line():
         return next(t for kind, t in _draw(bpy.types.SURFACENET_PT_main, bpy.context) if kind == "label" and " on CPU, ~" in t)
 
-    one = estimate_line()
-    empty_scene.surfacenet.visibility_pass = True
     two = estimate_line()
+    empty_scene.surfacenet.visibility_pass = False
+    one = estimate_line()
     assert one != two and one.split(" on CPU")[1] == two.split(" on CPU")[1], (one, two)
     for cls in (bpy.types.SURFACENET_PT_settings,):
         _draw(cls, bpy.context)

@@ -35,11 +35,11 @@ def test_job_file(empty_scene, addon, tmp_path):
 
     loaded = import_module(addon.__name__ + ".surfacenet_addon.job").load_job(prepared.job_dir)
     assert len(loaded.cameras) == 4
-    assert job["visibility_pass"] is False and loaded.visibility_pass is False
-    # the panel's Visibility Pass reaches the job, so the worker runs twice
-    empty_scene.surfacenet.visibility_pass = True
+    assert job["visibility_pass"] is True and loaded.visibility_pass is True  # on by default
+    # the panel's Visibility Pass reaches the job: off, the worker runs once
+    empty_scene.surfacenet.visibility_pass = False
     again = import_module(addon.__name__ + ".surfacenet_addon.job").load_job(_prepare(addon, empty_scene).job_dir)
-    assert again.visibility_pass is True
+    assert again.visibility_pass is False
     # and the panel's Scene Up (auto by default) reaches the job
     assert job["up"] == "auto" and loaded.up == "auto"
     empty_scene.surfacenet.scene_up = "-x"
