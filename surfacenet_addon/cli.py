@@ -69,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, default=None,
                    help="run twice: the second pass takes each cube's pairs from the views that see the first pass's "
                         "points (more complete, 1.5–1.7× the time). On by default, off on a shard")
+    r.add_argument("--first-pass-nv", type=int, default=None, metavar="N",
+                   help="view pairs per cube in the visibility pass's first run (default: --nv); fewer is faster "
+                        "(2: about 25 %% less time) but leaves more stray points in a loose box")
     r.add_argument("--up", default="auto", choices=["auto", *UP_CHOICES],
                    help="the scene's up, the axis the network takes as its z (auto: from the cameras' up vectors)")
     r.add_argument("--view-pair-weights", default=None, help="e, r and rejection weights (default: the shipped ones)")
@@ -146,7 +149,7 @@ def cmd_reconstruct(a) -> int:
         job,
         RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard, pairs=a.pairs,
                    fusion=a.fusion, rejection=not a.no_rejection, view_pair_weights=a.view_pair_weights,
-                   match_footprint=not a.full_resolution),
+                   match_footprint=not a.full_resolution, first_pass_nv=a.first_pass_nv),
         progress=None if a.quiet else _progress_bar(),
         log=None if a.quiet else (lambda m: print(m, file=sys.stderr)),
     )

@@ -33,7 +33,7 @@ from .job import Job
 from .result_cache import ResultCache, save_cache
 from .runtime import choose_runtime, set_threads
 from .surface_extraction import extract_surface
-from .pair_weighting import plan_job_pairs
+from .pair_weighting import PairPlan, plan_job_pairs
 from .ply import write_ply
 from .view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
 from .visibility import visibility_pairs
@@ -89,6 +89,13 @@ class RunOptions:
     first_pass: "FirstPass | None" = None
     """The first pass's result, when visible_points came from a run of the same job: the
     cubes the visibility pass leaves alone keep its candidates instead of being run again."""
+    pair_slots: int | None = None
+    """Run the network on only the first pair_slots of each cube's N_v planned pairs (None:
+    all); the cache then holds that many. The visibility pass's first run, whose points only
+    choose the second run's views, is run this way (first_pass_nv)."""
+    first_pass_nv: int | None = None
+    """Pairs per cube of the visibility pass's first run (None: the job's N_v). With fewer than
+    N_v, the second run keeps the first run's result only where it found no surface."""
 
 
 @dataclass
@@ -122,6 +129,7 @@ class _ReusedRows:
         self.cache, self.reused, self.copied = cache, reused, 0
         rows = np.flatnonzero(reused[cache.voxel_cube])
         self.rows = rows[np.argsort(cache.voxel_cube[rows], kind="stable")]
+        self.pad = nv - cache.n_pairs  # a first run with fewer pairs: empty slots after its own
         self.row_cube = cache.voxel_cube[self.rows]
         #: Bytes the first run's candidates hold in memory until release().
         self.held = row_bytes(nv) * len(cache.voxel_coords)
@@ -134,8 +142,12 @@ class _ReusedRows:
         a, b = np.searchsorted(self.row_cube, [lo, upto])
         if b > a:
             sel, c = self.rows[a:b], self.cache
+            probs, rays = c.voxel_pair_probs[sel], c.voxel_rays[sel]
+            if self.pad:
+                probs = np.pad(probs, ((0, 0), (0, self.pad)))
+                rays = np.pad(rays, ((0, 0), (0, 2 * self.pad)), constant_values=-1)
             spool.append(coords=c.voxel_coords[sel], cube=c.voxel_cube[sel], core=c.voxel_core[sel],
-                         probs=c.voxel_pair_probs[sel], rays=c.voxel_rays[sel], colors=c.voxel_colors[sel])
+                         probs=probs, rays=rays, colors=c.voxel_colors[sel])
         cube_done[lo:upto] |= self.reused[lo:upto]
         self.copied = upto
 
@@ -348,20 +360,27 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
                               options.fusion, options.rejection, options.view_pair_weights, options.pair_rule, log)
     job_plan = JobPlan(cubes=cubes, pairs=plan)
     origins, pairs, weights = origins[plan.keep], plan.pairs[plan.keep], plan.weights[plan.keep]
+    if options.pair_slots is not None and options.pair_slots < nv:
+        nv = int(options.pair_slots)  # the cache, the spool and the extraction follow
+        pairs, weights = pairs[:, :nv], weights[:, :nv]
     repaired = None
     reused = np.zeros(len(origins), bool)
     first = options.first_pass.cache if options.first_pass is not None else None
     if options.visible_points is not None:
-        vp, vw, repaired = visibility_pairs(cameras, options.visible_points, grid, origins, s, nv, options.pair_rule)
+        vp, vw, repaired, held_points = visibility_pairs(cameras, options.visible_points, grid, origins, s, nv,
+                                                         options.pair_rule)
         pairs = np.where(repaired[:, None, None], vp, pairs)
         weights = np.where(repaired[:, None], vw, weights)
         # The cubes it leaves alone would be run again with the same pairs: they keep the first
         # run's candidates, pairs and (learned) weights. Same job, same plan, same cubes; the
         # check is for safety.
-        if first is not None and np.array_equal(first.cube_origins, origins) and first.n_pairs == nv:
-            reused = ~repaired
-            pairs = np.where(reused[:, None, None], first.cube_pairs, pairs)
-            weights = np.where(reused[:, None], first.cube_pair_weights, weights)
+        if first is not None and np.array_equal(first.cube_origins, origins) and first.n_pairs <= nv:
+            # A first run of fewer pairs leaves more ghosts in free space: its result is kept
+            # only where it found no surface point, the other cubes run again with N_v pairs.
+            reused = ~repaired if first.n_pairs == nv else ~repaired & (held_points == 0)
+            fp = _with_slots(PairPlan(first.cube_pairs, first.cube_pair_weights, None, {}), nv)
+            pairs = np.where(reused[:, None, None], fp.pairs, pairs)
+            weights = np.where(reused[:, None], fp.weights, weights)
         elif first is not None:
             log("visibility pass: the first run planned other cubes; running every cube again")
     lap("select", t0)
@@ -457,7 +476,7 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
         cube_done=cube_done,
     )
     del rows
-    surface = extract_surface(cache, job.params)
+    surface = extract_surface(cache, dataclasses.replace(job.params, nv=nv))
     lap("extract", t0)
 
     report = {
@@ -493,6 +512,16 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     return Reconstruction(cache=cache, surface=surface, report=report, plan=job_plan)
 
 
+def _with_slots(plan: PairPlan, nv: int) -> PairPlan:
+    """plan with nv pair slots: a first run's plan of fewer pairs gets empty slots (view −1,
+    weight 0) after its own, which fusion and ray pooling skip."""
+    extra = nv - plan.pairs.shape[1]
+    if extra <= 0:
+        return plan
+    return dataclasses.replace(plan, pairs=np.pad(plan.pairs, ((0, 0), (0, extra), (0, 0)), constant_values=-1),
+                               weights=np.pad(plan.weights, ((0, 0), (0, extra))))
+
+
 def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
     """Run the job, then again with each cube's pairs chosen among the views that see the
     first run's points (visibility.py) and fused by the plain mean; cubes without enough
@@ -508,7 +537,9 @@ def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=N
     # Stages of the two runs get names of their own (pass1_network, pass2_network, ...), so
     # that a progress bar keyed by stage (operators/worker_run.STAGE_SPANS) moves through
     # both; the second run's extraction and writing keep theirs.
-    first = _reconstruct_once(job, options, lambda st, d, t: progress(f"pass1_{st}", d, t), log, cancel)
+    first_nv = min(options.first_pass_nv or job.params.nv, job.params.nv)
+    first = _reconstruct_once(job, dataclasses.replace(options, pair_slots=first_nv),
+                              lambda st, d, t: progress(f"pass1_{st}", d, t), log, cancel)
     points, first_secs = first.surface.points, first.report["seconds"]
     carried = FirstPass(cache=first.cache, plan=first.plan)
     del first  # the second run frees the cache once it has copied the cubes it reuses
@@ -519,7 +550,8 @@ def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=N
                          log, cancel)
     rep = second.report
     second_secs = rep["seconds"]
-    rep["visibility_pass"].update({"first_pass_points": int(len(points)), "first_pass_seconds": first_secs["total"],
+    rep["visibility_pass"].update({"first_pass_nv": first_nv, "first_pass_points": int(len(points)),
+                                   "first_pass_seconds": first_secs["total"],
                                    "second_pass_seconds": second_secs["total"],
                                    "first_pass_stages": dict(first_secs)})
     # The stages' seconds are the two runs' sums, so that the breakdown covers the whole job.

@@ -134,9 +134,10 @@ def visibility_pairs(cameras, points: np.ndarray, grid, origins: np.ndarray, s: 
                      rule: PairRule = PairRule(), min_points: int = MIN_POINTS):
     """Pairs chosen among the views that see each cube's first-pass points.
 
-    Returns pairs (C, nv, 2) int16 (−1 padding), weights (C, nv) float32 (1 per pair) and
-    repaired (C,) bool: the cubes with at least min_points points and a pair found; the
-    others' rows are padding, for the caller to fill from its own rule.
+    Returns pairs (C, nv, 2) int16 (−1 padding), weights (C, nv) float32 (1 per pair),
+    repaired (C,) bool: the cubes with at least min_points points and a pair found (the
+    others' rows are padding, for the caller to fill from its own rule), and counts (C,) the
+    points in each cube.
     """
     visible, counts = visible_fractions(cameras, points, grid, origins, s)
     centers = grid.origin + (np.asarray(origins) + (s - 1) / 2) * grid.voxel_size
@@ -145,4 +146,4 @@ def visibility_pairs(cameras, points: np.ndarray, grid, origins: np.ndarray, s: 
     repaired = (counts >= min_points) & (weights.sum(1) > 0)
     pairs[~repaired] = -1
     weights[~repaired] = 0
-    return pairs.astype(np.int16), weights.astype(np.float32), repaired
+    return pairs.astype(np.int16), weights.astype(np.float32), repaired, counts

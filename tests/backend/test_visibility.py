@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from surfacenet_addon.camera import Camera
-from surfacenet_addon.pipeline import RunOptions, reconstruct_two_pass
+from surfacenet_addon.pipeline import RunOptions, reconstruct, reconstruct_two_pass
 from surfacenet_addon.training.scene_generator import look_at
 from surfacenet_addon.visibility import cube_members, splat_depth, visibility_pairs, visible_fractions
 from surfacenet_addon.volume import make_grid
@@ -89,8 +89,8 @@ def test_pairs_come_from_the_views_that_see_the_points():
             r = np.radians(a)
             cams.append(camera_at((4.0 * side * np.cos(r), 4.0 * np.sin(r), 0.3), name=f"c{side}{a}"))
     origins = np.array([[0, 0, 0], [8, 0, 0], [0, 0, 8]])  # the third cube (z ≥ 0.35) holds no point
-    pairs, weights, repaired = visibility_pairs(cams, pts, grid, origins, 8, nv=2, min_points=10)
-    assert repaired.tolist() == [True, True, False]
+    pairs, weights, repaired, counts = visibility_pairs(cams, pts, grid, origins, 8, nv=2, min_points=10)
+    assert repaired.tolist() == [True, True, False] and counts[2] == 0 < counts[0]
     assert set(pairs[0][weights[0] > 0].ravel().tolist()) <= {0, 1, 2}  # the front plane: −x views
     assert set(pairs[1][weights[1] > 0].ravel().tolist()) <= {3, 4, 5}
     assert (pairs[2] == -1).all() and (weights[2] == 0).all()
@@ -159,6 +159,39 @@ def test_rows_stay_in_cube_order_when_a_batch_skips_reused_cubes(tmp_path):
     assert (vp["cubes_repaired"], vp["cubes_reused"]) == (2, 2)
     cubes = second.cache.voxel_cube
     assert {0, 1, 2, 3} <= set(np.unique(cubes).tolist()) and np.all(np.diff(cubes) >= 0)
+
+
+def test_a_first_run_of_fewer_pairs_is_kept_only_where_it_found_nothing(tmp_path):
+    """first_pass_nv = 1: the cubes without first-run points keep its one pair (the other
+    slots empty), a cube with a few points runs again with N_v learned pairs, the cubes with
+    enough points take the visible views' pairs."""
+    from surfacenet_addon.pipeline import FirstPass
+
+    job = tiny_scene(tmp_path)
+    nv = job.params.nv
+    assert reconstruct_two_pass(job, RunOptions(threads=1, first_pass_nv=1)).report["visibility_pass"]["first_pass_nv"] == 1
+    first = reconstruct(job, RunOptions(threads=1, pair_slots=1))
+    c1 = first.cache
+    assert c1.n_pairs == 1 and c1.n_cubes == 4
+    grid, s = first.plan.cubes[0], job.cube_size
+    lo, hi = np.maximum(c1.cube_origins, 0), np.minimum(c1.cube_origins + s, grid.shape)
+    g = np.linspace(-3, 3, 15) * c1.voxel_size
+    patch = np.stack([*(a.ravel() for a in np.meshgrid(g, g)), np.zeros(g.size**2)], 1)
+    mid = c1.origin + (lo + hi - 1) / 2 * c1.voxel_size  # middle of each cube's part inside the volume
+    # cubes 0 and 2 hold a patch each, cube 3 five points where no other cube reaches (the
+    # cubes overlap by 6 voxels), cube 1 none
+    corner = c1.origin + np.array([30.5, 30.5, (lo[3, 2] + hi[3, 2] - 1) / 2]) * c1.voxel_size
+    pts = np.concatenate([mid[0] + patch, mid[2] + patch, corner + 0.2 * patch[:5]])
+    rec = reconstruct(job, RunOptions(threads=1, visible_points=pts, fusion="mean",
+                                      first_pass=FirstPass(cache=c1, plan=first.plan)))
+    vp, c = rec.report["visibility_pass"], rec.cache
+    assert (vp["cubes_repaired"], vp["cubes_reused"]) == (2, 1) and c.n_pairs == nv
+    slots = (c.cube_pair_weights > 0).sum(1)
+    assert slots[1] == 1 and np.all(c.cube_pairs[1, 1:] == -1)  # kept from the first run
+    assert slots[3] == (first.plan.pairs.weights[3] > 0).sum() > 1  # ran again with the learned pairs
+    assert np.all(np.isin(c.cube_pair_weights[[0, 2]], (0.0, 1.0))) and slots[0] > 1  # visible views
+    rows = c.voxel_cube == 1
+    assert rows.any() and np.all(c.voxel_pair_probs[rows, 1:] == 0) and np.all(c.voxel_rays[rows, 2:] == -1)
 
 
 def test_the_job_file_carries_the_visibility_pass(tmp_path):
