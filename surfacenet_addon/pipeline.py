@@ -476,6 +476,7 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
         cube_done=cube_done,
     )
     del rows
+    progress("extract", 0, 1)
     surface = extract_surface(cache, dataclasses.replace(job.params, nv=nv))
     lap("extract", t0)
 

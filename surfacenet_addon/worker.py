@@ -44,14 +44,16 @@ def run_worker(job_dir: str, out=None) -> int:
 
         job = load_job(job_dir)
         events.emit("log", message=f"{len(job.cameras)} views, voxel size {job.voxel_size:g}")
+        progress = Progress(events.emit)
         rec = reconstruct(  # twice when job.visibility_pass
             job,
-            progress=Progress(events.emit),
+            progress=progress,
             log=lambda m: events.emit("log", message=m),
             cancel=cancelled,
         )
         if cancelled():
             raise Cancelled("cancelled")
+        progress("write", 0, 1)
         paths = write_outputs(job, rec)
         events.emit("done", points=rec.report["points"], **paths)
         return EXIT_OK

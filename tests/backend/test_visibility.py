@@ -214,7 +214,8 @@ def test_two_pass_stages_have_names_of_their_own(tmp_path):
     reconstruct_two_pass(job, RunOptions(threads=1), progress=lambda st, d, t: stages.append(st))
     seen = list(dict.fromkeys(stages))  # in order of first appearance
     assert "pass1_network" in seen and "pass2_network" in seen and "network" not in seen
-    assert seen.index("pass1_network") < seen.index("pass2_load") < seen.index("pass2_network")
+    assert seen.index("pass1_network") < seen.index("pass1_extract") < seen.index("pass2_load") < seen.index("pass2_network")
+    assert seen[-1] == "extract"  # the second run's extraction is the job's
 
 
 def test_two_pass_with_a_network_that_finds_nothing_repairs_nothing(tmp_path):
