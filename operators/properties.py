@@ -57,7 +57,7 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
     visibility_pass: BoolProperty(
         name="Visibility Pass",
         description="Run twice: the second run uses, for each cube, the views that see the first run's points "
-                    "(much more complete, 1.5–1.7× the time; off for a quick look)",
+                    "(much more complete, 1.4–1.7× the time; off for a quick look)",
         default=True,
     )
     scene_up: EnumProperty(

@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-rejection", action="store_true", help="run the network on every cube (no early rejection)")
     r.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, default=None,
                    help="run twice: the second pass takes each cube's pairs from the views that see the first pass's "
-                        "points (more complete, 1.5–1.7× the time). On by default, off on a shard")
+                        "points (more complete, 1.4–1.7× the time). On by default, off on a shard")
     r.add_argument("--first-pass-nv", type=int, default=None, metavar="N",
                    help="view pairs per cube in the visibility pass's first run (default: --nv); fewer is faster "
                         "(2: about 25 %% less time) but leaves more stray points in a loose box")

@@ -78,7 +78,7 @@ class Job:
     """Folder that relative paths resolve against."""
     visibility_pass: bool = True
     """Run twice, the second run's pairs from the views that see the first run's points
-    (pipeline.reconstruct_two_pass). On by default: 1.5–1.7× the time for a much more
+    (pipeline.reconstruct_two_pass). On by default: 1.4–1.7× the time for a much more
     complete result (docs/MODEL_CARD.md); a sharded run must turn it off."""
     up: str = "auto"
     """The scene's up for the network (network_frame.py): auto (from the cameras) or a grid

@@ -107,7 +107,7 @@ class JobPlan:
 
     cubes: tuple
     """plan_cubes' (grid, origins, pairs, weights, counts)."""
-    pairs: "PairPlan"
+    pairs: PairPlan
     """plan_job_pairs' result for those cubes."""
 
 
@@ -378,9 +378,9 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
             # A first run of fewer pairs leaves more ghosts in free space: its result is kept
             # only where it found no surface point, the other cubes run again with N_v pairs.
             reused = ~repaired if first.n_pairs == nv else ~repaired & (held_points == 0)
-            fp = _with_slots(PairPlan(first.cube_pairs, first.cube_pair_weights, None, {}), nv)
-            pairs = np.where(reused[:, None, None], fp.pairs, pairs)
-            weights = np.where(reused[:, None], fp.weights, weights)
+            fp, fw = _pad_slots(first.cube_pairs, first.cube_pair_weights, nv)
+            pairs = np.where(reused[:, None, None], fp, pairs)
+            weights = np.where(reused[:, None], fw, weights)
         elif first is not None:
             log("visibility pass: the first run planned other cubes; running every cube again")
     lap("select", t0)
@@ -513,22 +513,25 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     return Reconstruction(cache=cache, surface=surface, report=report, plan=job_plan)
 
 
-def _with_slots(plan: PairPlan, nv: int) -> PairPlan:
-    """plan with nv pair slots: a first run's plan of fewer pairs gets empty slots (view −1,
-    weight 0) after its own, which fusion and ray pooling skip."""
-    extra = nv - plan.pairs.shape[1]
+def _pad_slots(pairs: np.ndarray, weights: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """(C, k, 2) pairs and (C, k) weights of k ≤ nv slots → nv slots: the extra ones empty
+    (view −1, weight 0), which fusion and ray pooling skip."""
+    extra = nv - pairs.shape[1]
     if extra <= 0:
-        return plan
-    return dataclasses.replace(plan, pairs=np.pad(plan.pairs, ((0, 0), (0, extra), (0, 0)), constant_values=-1),
-                               weights=np.pad(plan.weights, ((0, 0), (0, extra))))
+        return pairs, weights
+    return (np.pad(pairs, ((0, 0), (0, extra), (0, 0)), constant_values=-1),
+            np.pad(weights, ((0, 0), (0, extra))))
 
 
 def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
     """Run the job, then again with each cube's pairs chosen among the views that see the
-    first run's points (visibility.py) and fused by the plain mean; cubes without enough
-    first-run points keep the first run's result (1.5–1.7× the time in all). The result (cache, points, report) is the second run's, with the first run's points
-    and seconds under report["visibility_pass"]. Not on a shard: the second run needs all
-    of the first run's points."""
+    first run's points (visibility.py) and fused by the plain mean; the second run takes the
+    first's plan, and cubes without enough first-run points keep the first run's result
+    (1.4–1.7× one run's time in all). options.first_pass_nv runs the first run on fewer
+    pairs (then only the cubes where it found nothing keep its result). The result (cache,
+    points, report) is the second run's, with the first run's points and seconds under
+    report["visibility_pass"] and the two runs' stages summed in report["seconds"]. Not on a
+    shard: the second run needs all of the first run's points."""
     options = options or RunOptions()
     if options.shard[1] > 1:
         raise InputError("the visibility pass needs the whole first pass: it cannot run on a shard "

@@ -34,9 +34,10 @@ MIN_POINTS = 20
 def _pixels(camera, points: np.ndarray):
     """Linear pixel id v·W + u of points in camera (−1 behind it or outside the image) and
     their depth along its +z."""
-    p, r, t = points, camera.R[2], camera.t[2]
-    return pixel_ids(p, camera.K, camera.R, camera.t, camera.width, camera.height), \
-        p[:, 0] * r[0] + p[:, 1] * r[1] + p[:, 2] * r[2] + t
+    ids = pixel_ids(points, camera.K, camera.R, camera.t, camera.width, camera.height)
+    r = camera.R[2]  # element-wise, as pixel_ids: no BLAS threads beside the network's
+    depth = points[:, 0] * r[0] + points[:, 1] * r[1] + points[:, 2] * r[2] + camera.t[2]
+    return ids, depth
 
 
 def splat_depth(camera, points: np.ndarray, pixels=None) -> np.ndarray:
