@@ -104,6 +104,20 @@ def test_softmax_weights_of_a_cube_sum_to_one():
     assert s[0] == 0 and torch.all(w[~cand] == 0) and torch.all(w >= 0)
 
 
+def test_pair_distances_equal_the_gathered_differences():
+    from surfacenet_addon.pair_weighting import pair_distances
+
+    g = torch.Generator().manual_seed(0)
+    emb = torch.nn.functional.normalize(torch.randn(7, 9, 128, generator=g), dim=-1)
+    emb[torch.rand(7, 9, generator=g) < 0.3] = 0  # views that do not see the cube
+    emb[:, 4] = emb[:, 3]  # identical patches: distance 0
+    iu, ju = torch.triu_indices(9, 9, 1)
+    want = (emb[:, iu] - emb[:, ju]).norm(dim=-1)
+    got = pair_distances(emb, iu, ju)
+    assert got.dtype == torch.float32 and got.shape == want.shape
+    torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-6)
+
+
 def test_r_is_symmetric_in_the_two_views():
     net = PairWeightNet()
     ei, ej = torch.nn.functional.normalize(torch.randn(2, 10, 128), dim=-1)
