@@ -26,7 +26,8 @@ def _progress_bar(stream=sys.stderr):
         eta = el / done * (total - done) if done else 0.0
         bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
         end = "\n" if done >= total or not stream.isatty() else "\r"
-        stream.write(f"{stage:8s} [{bar}] {done}/{total} cubes  {el:6.1f}s elapsed  ETA {eta:6.1f}s{end}")
+        unit = "cubes" if stage.endswith("network") else "views" if stage.endswith("load") else "steps"
+        stream.write(f"{stage:13s} [{bar}] {done}/{total} {unit}  {el:6.1f}s elapsed  ETA {eta:6.1f}s{end}")
         stream.flush()
 
     return show
