@@ -40,7 +40,7 @@ from surfacenet_addon.pair_weighting import plan_job_pairs  # noqa: E402
 from surfacenet_addon.rejection import surface_voxels_per_cube  # noqa: E402
 from surfacenet_addon.synthetic_scene import HELD_OUT_SEED_BASE, write_scene  # noqa: E402
 from surfacenet_addon.view_pairs import PairRule  # noqa: E402
-from surfacenet_addon.volume import cube_margin  # noqa: E402
+from surfacenet_addon.volume import cube_margin, scaled_box  # noqa: E402
 
 SEED0 = HELD_OUT_SEED_BASE + 500
 
@@ -134,8 +134,7 @@ def main(argv=None) -> int:
                         bbox=(-1.3 * b, -1.3 * b, -0.1, 1.3 * b, 1.3 * b, 1.3 * b))
         job = load_job(path)
         if seed is None and b != 1.0:
-            lo, hi = np.asarray(job.bbox[:3], float), np.asarray(job.bbox[3:], float)
-            job.bbox = np.concatenate([(lo + hi) / 2 - (hi - lo) / 2 * b, (lo + hi) / 2 + (hi - lo) / 2 * b])
+            job.bbox = scaled_box(job.bbox, b)
         seed = seed if seed is not None else os.path.basename(path)
         job.params.nv = 6
         ref = np.load(a.references[i] if a.references else os.path.join(path, "reference.npy"))

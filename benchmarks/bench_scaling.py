@@ -40,13 +40,6 @@ import numpy as np  # noqa: E402
 STAGES = ("select", "load", "cvc", "network", "gather", "rays", "extract", "write", "total")
 
 
-def scaled_box(bbox, scale: float) -> list[float]:
-    """bbox (6,) scaled by `scale` about its centre."""
-    b = np.asarray(bbox, float)
-    c, half = (b[:3] + b[3:]) / 2, (b[3:] - b[:3]) / 2 * scale
-    return [*(c - half).tolist(), *(c + half).tolist()]
-
-
 def run_one(job_path: str, out_dir: str, tag: str, bbox, voxel: float, nv: int, threads: int | None,
             weights: str | None, extra=()) -> dict:
     """One reconstruction in its own process. Returns the report's figures, the wall time
@@ -197,7 +190,7 @@ def _run(a, work: str) -> int:
     print(HEADER)
     rows = []
     for sweep, sc, nv in plan:
-        row = run_one(job_path, runs_dir, f"{sweep}_{sc:g}_nv{nv}", scaled_box(job.bbox, sc), voxel, nv, a.threads,
+        row = run_one(job_path, runs_dir, f"{sweep}_{sc:g}_nv{nv}", scaled_box(job.bbox, sc).tolist(), voxel, nv, a.threads,
                       a.weights)
         row.update(sweep=sweep, scale=sc)
         rows.append(row)

@@ -11,6 +11,7 @@ from validate import Reference, measure
 from tilings import shifted_job, inside
 from surfacenet_addon.job import load_job
 from surfacenet_addon.pipeline import RunOptions, reconstruct_two_pass
+from surfacenet_addon.volume import scaled_box
 KEYS = ("accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox", "completeness_median_vox", "fscore_1vox")
 K = int(sys.argv[1]); mode = sys.argv[2] if len(sys.argv) > 2 else "tilings"
 rows, secs, net = [], [], []
@@ -22,8 +23,7 @@ for name in ["scene_00", "scene_01", "scene_02"]:
         jobs = [shifted_job(job0, sh) for sh in (0, 13)]
     else:
         ref = Reference(np.load(f"runs/rejection_study/{name}_visible_x3.npy"), job0.voxel_size)
-        j = copy.deepcopy(job0); b = np.asarray(j.bbox, float); c = (b[:3] + b[3:]) / 2; h = (b[3:] - b[:3]) / 2 * 3
-        j.bbox = np.concatenate([c - h, c + h]); jobs = [j]
+        j = copy.deepcopy(job0); j.bbox = scaled_box(j.bbox, 3); jobs = [j]
     for job in jobs:
         t = time.perf_counter()
         rec = reconstruct_two_pass(job, RunOptions(threads=2, first_pass_nv=K))

@@ -66,6 +66,14 @@ def make_grid(bbox, voxel_size: float) -> VoxelGrid:
     return VoxelGrid(origin=lo + voxel_size / 2, voxel_size=float(voxel_size), shape=shape)
 
 
+def scaled_box(bbox, scale: float) -> np.ndarray:
+    """(6,) box x0 y0 z0 x1 y1 z1 scaled by `scale` about its centre (studies of looser
+    volumes: the same object in a box `scale` times as large)."""
+    b = np.asarray(bbox, np.float64).reshape(6)
+    c, half = (b[:3] + b[3:]) / 2, (b[3:] - b[:3]) / 2 * scale
+    return np.concatenate([c - half, c + half])
+
+
 def cube_margin(cube_size: int) -> int:
     """Voxels dropped at each face of a cube: 3 of 32 and 6 of 64, as the authors did."""
     if cube_size < 8:

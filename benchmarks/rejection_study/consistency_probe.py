@@ -22,7 +22,7 @@ from surfacenet_addon.job import load_job
 from surfacenet_addon.pipeline import _load_views, plan_cubes
 from surfacenet_addon.rejection import surface_voxels_per_cube
 from surfacenet_addon.view_pairs import PairRule
-from surfacenet_addon.volume import cube_margin
+from surfacenet_addon.volume import cube_margin, scaled_box
 
 torch.set_num_threads(1)
 NCCS = (0.7, 0.8, 0.9)
@@ -52,10 +52,8 @@ def main():
     allres = []
     for sc in sys.argv[1:]:
         job = load_job(f"runs/cycles_val/{sc}/job.json")
-        b = np.asarray(job.bbox, float)
-        ctr, h = (b[:3] + b[3:]) / 2, (b[3:] - b[:3]) / 2 * 3
         job = copy.deepcopy(job)
-        job.bbox = np.concatenate([ctr - h, ctr + h])
+        job.bbox = scaled_box(job.bbox, 3)
         job.params.nv = 6
         grid, origins, pairs, weights, _ = plan_cubes(job, rule)
         s = job.cube_size

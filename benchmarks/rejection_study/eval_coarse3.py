@@ -6,7 +6,7 @@ from surfacenet_addon.volume import cube_margin as _m
 from surfacenet_addon.surface_extraction import Extractor
 from surfacenet_addon.result_cache import save_cache, load_cache
 from surfacenet_addon.rejection import surface_voxels_per_cube
-from surfacenet_addon.volume import cube_margin
+from surfacenet_addon.volume import cube_margin, scaled_box
 
 
 def coarse_job(job, factor, nv):
@@ -33,8 +33,7 @@ rule = PairRule()
 weights = os.environ.get("W")
 for sc in sys.argv[1].split(","):
     job0 = load_job(f"runs/cycles_val/{sc}/job.json")
-    job = copy.deepcopy(job0); b = np.asarray(job.bbox, float); ctr = (b[:3] + b[3:]) / 2; h = (b[3:] - b[:3]) / 2 * 3
-    job.bbox = np.concatenate([ctr - h, ctr + h])
+    job = copy.deepcopy(job0); job.bbox = scaled_box(job.bbox, 3)
     if weights: job.weights = weights
     grid, origins, _, _, _ = plan_cubes(job, rule)
     vis = np.load(f"runs/rejection_study/{sc}_visible_x3.npy")

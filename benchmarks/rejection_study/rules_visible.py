@@ -1,15 +1,14 @@
 """Rules on the embedding distances d, scored against visibility-filtered ground truth (x3 boxes)."""
-import copy, numpy as np
+import numpy as np
 from surfacenet_addon.job import load_job
 from surfacenet_addon.pipeline import plan_cubes
 from surfacenet_addon.view_pairs import PairRule
 from surfacenet_addon.rejection import surface_voxels_per_cube
-from surfacenet_addon.volume import cube_margin
+from surfacenet_addon.volume import cube_margin, scaled_box
 z = np.load("runs/rejection_study/collect_scene_00_scene_01_scene_02.npz")
 data = []
 for sc in ("scene_00", "scene_01", "scene_02"):
-    job = load_job(f"runs/cycles_val/{sc}/job.json"); b = np.asarray(job.bbox, float); ctr = (b[:3] + b[3:]) / 2; h = (b[3:] - b[:3]) / 2 * 3
-    job.bbox = np.concatenate([ctr - h, ctr + h])
+    job = load_job(f"runs/cycles_val/{sc}/job.json"); job.bbox = scaled_box(job.bbox, 3)
     grid, origins, _, _, _ = plan_cubes(job, PairRule())
     gt = surface_voxels_per_cube(origins, grid.origin, grid.voxel_size, 32, cube_margin(32), np.load(f"runs/rejection_study/{sc}_visible_x3.npy"), grid.shape)
     d = z[f"{sc}_x3_d"].astype(np.float32); c = z[f"{sc}_x3_cand"]

@@ -13,15 +13,13 @@ from surfacenet_addon.pair_weighting import plan_job_pairs
 from surfacenet_addon.pipeline import _load_views, plan_cubes
 from surfacenet_addon.rejection import surface_voxels_per_cube
 from surfacenet_addon.view_pairs import PairRule
-from surfacenet_addon.volume import cube_margin
+from surfacenet_addon.volume import cube_margin, scaled_box
 
 torch.set_num_threads(1)
 for sc in sys.argv[1:]:
     job = load_job(f"runs/cycles_val/{sc}/job.json")
-    b = np.asarray(job.bbox, float)
-    ctr, h = (b[:3] + b[3:]) / 2, (b[3:] - b[:3]) / 2 * 3
     job = copy.deepcopy(job)
-    job.bbox = np.concatenate([ctr - h, ctr + h])
+    job.bbox = scaled_box(job.bbox, 3)
     K, R, t = (np.stack([getattr(c, k) for c in job.cameras]) for k in ("K", "R", "t"))
     views = ViewStack(_load_views(job), K, R, t)
     gt_pts = np.load(f"runs/rejection_study/{sc}_visible_x3.npy")

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from surfacenet_addon.errors import InputError
-from surfacenet_addon.volume import core_mask, cube_margin, make_grid, tile_cubes
+from surfacenet_addon.volume import core_mask, cube_margin, make_grid, scaled_box, tile_cubes
 
 
 def test_grid_convention():
@@ -40,3 +40,9 @@ def test_bad_voxel_size_and_huge_grid():
         make_grid([0, 0, 0, 1, 1, 1], 0)
     with pytest.raises(InputError, match="larger voxel size"):
         make_grid([0, 0, 0, 10, 10, 10], 1e-3)
+
+
+def test_scaled_box_keeps_the_centre_and_scales_the_sides():
+    b = scaled_box([0.0, -1.0, 2.0, 1.0, 1.0, 3.0], 3)
+    np.testing.assert_allclose(b, [-1.0, -3.0, 1.0, 2.0, 3.0, 4.0])
+    np.testing.assert_allclose(scaled_box(b, 1 / 3), [0.0, -1.0, 2.0, 1.0, 1.0, 3.0])
