@@ -9,7 +9,7 @@ in a blocking loop, since Blender's timers never fire while a script holds the m
 Progress goes to stderr. Exit codes: 0 done, 2 bad input or a backend failure (the message
 says which), 3 cancelled (Ctrl+C), 1 an internal error.
 
-Options --tau, --gamma, --beta/--adaptive, --nv, --voxel-size, --cube-size override the
+Options --tau, --gamma, --beta/--adaptive, --nv, --[no-]subvoxel, --voxel-size, --cube-size override the
 scene's SurfaceNet settings; --out writes the points as PLY, --save the .blend with the
 point object in it.
 """
@@ -51,6 +51,8 @@ def parse_args(args: list[str]) -> argparse.Namespace:
     p.add_argument("--beta", type=float, help="adaptive threshold β (implies --adaptive)")
     p.add_argument("--adaptive", action="store_true", help="use the adaptive threshold (β = 6 unless --beta)")
     p.add_argument("--nv", type=int, help="view pairs fused per cube (N_v)")
+    p.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=None,
+                   help="points at sub-voxel positions or voxel centres (default: the panel's Sub-voxel Points, on)")
     p.add_argument("--selected-only", action="store_true", help="only the cameras selected in the file")
     p.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, default=None,
                    help="run twice, the second run's view pairs from the views that see the first run's points "
@@ -133,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
         gamma=p.gamma if args.gamma is None else args.gamma,
         beta=beta,
         nv=p.nv if args.nv is None else args.nv,
+        subvoxel=p.subvoxel if args.subvoxel is None else args.subvoxel,
     )
     opts.selected_only = opts.selected_only or args.selected_only
     opts.visibility_pass = opts.visibility_pass if args.visibility_pass is None else args.visibility_pass

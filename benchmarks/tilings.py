@@ -62,7 +62,8 @@ def ablate(cache_path: str, ref: Reference, bbox: np.ndarray, settings: list[dic
 
     ex = Extractor(load_cache(cache_path))
     return [measure(inside(ex.extract(Params(tau=s["tau"], gamma=s["gamma"], beta=s["beta"],
-                                             nv=s.get("nv") or nv)).points, bbox), ref)
+                                             nv=s.get("nv") or nv, subvoxel=s.get("subvoxel", True))).points,
+                                    bbox), ref)
             for s in settings]
 
 

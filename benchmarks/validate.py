@@ -271,6 +271,8 @@ def ablation_settings(nv_max: int = BASE["nv"]) -> list[dict]:
     out += [{"tau": 0.7, "gamma": 0.8, "beta": b} for b in BETAS]
     # N_v (paper Fig. 7) at the defaults: fewer of the run's pairs, re-fused from the cache
     out += [{"tau": 0.7, "gamma": 0.8, "beta": None, "nv": n} for n in NVS if n <= nv_max]
+    # the points at voxel centres (the paper's output) instead of sub-voxel positions
+    out += [{"tau": 0.7, "gamma": 0.8, "beta": None, "subvoxel": False}]
     return out
 
 
@@ -285,6 +287,8 @@ def best_setting(rows: list[dict], key: str = "fscore_1vox") -> dict:
 
 
 def setting_label(s: dict) -> str:
+    if s.get("subvoxel") is False:
+        return f"voxel centres τ={s['tau']:g} γ={s['gamma']:g}"
     if s.get("nv") is not None:
         return f"N_v={int(s['nv'])} τ={s['tau']:g} γ={s['gamma']:g}"
     if s.get("beta") is not None:
@@ -302,7 +306,8 @@ def ablate_cache(cache_path: str, ref: Reference, settings: list[dict], nv: int 
     rows = []
     for s in settings:
         t0 = time.perf_counter()
-        surf = ex.extract(Params(tau=s["tau"], gamma=s["gamma"], beta=s["beta"], nv=s.get("nv") or nv))
+        surf = ex.extract(Params(tau=s["tau"], gamma=s["gamma"], beta=s["beta"], nv=s.get("nv") or nv,
+                                 subvoxel=s.get("subvoxel", True)))
         secs = time.perf_counter() - t0
         m = measure(surf.points, ref)
         m["seconds"] = secs

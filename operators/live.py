@@ -69,6 +69,7 @@ def params_of(settings) -> Params:
         gamma=float(settings.gamma),
         beta=float(settings.beta) if settings.use_adaptive else None,
         nv=int(settings.nv),
+        subvoxel=bool(settings.subvoxel),
     )
 
 

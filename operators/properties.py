@@ -17,6 +17,10 @@ _BETA = dict(name="β", description="Adaptive threshold trade-off between comple
 _ADAPTIVE = dict(name="Adaptive", description="Choose the threshold per cube (β) instead of a constant τ",
                  default=False)
 _NV = dict(name="N_v", description="View pairs fused per cube", default=5, min=1, soft_max=10)
+_SUBVOXEL = dict(name="Sub-voxel Points",
+                 description="Move each point to the probability-weighted centre of its 3×3×3 neighbourhood "
+                             "(off: points at voxel centres, as in the paper)",
+                 default=True)
 
 
 def _volume_poll(self, obj):
@@ -81,6 +85,7 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
     use_adaptive: BoolProperty(**_ADAPTIVE)
     beta: FloatProperty(**_BETA)
     nv: IntProperty(**_NV)
+    subvoxel: BoolProperty(**_SUBVOXEL)
     eval_reference: PointerProperty(
         name="Reference", type=bpy.types.Object, poll=_reference_poll,
         description="Mesh the result is compared with by Evaluate (accuracy and completeness)",
@@ -99,6 +104,7 @@ class SurfaceNetResultSettings(bpy.types.PropertyGroup):
     use_adaptive: BoolProperty(update=_upd, **_ADAPTIVE)
     beta: FloatProperty(update=_upd, **_BETA)
     nv: IntProperty(update=_upd, **_NV)
+    subvoxel: BoolProperty(update=_upd, **_SUBVOXEL)
     max_nv: IntProperty(name="Pairs in Cache", default=0, min=0)
     point_count: IntProperty(name="Points", default=0, min=0)
     status: StringProperty(name="Status", default="")

@@ -11,6 +11,7 @@ object is made; every check that can fail runs before the worker starts.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -180,7 +181,7 @@ def finish_run(scene, prepared: PreparedRun, outcome: worker_run.Outcome, view_l
     cache = ex.cache
     params = prepared.options.params
     if params.nv > cache.n_pairs:
-        params = Params(params.tau, params.gamma, params.beta, cache.n_pairs, params.adaptive_iterations)
+        params = dataclasses.replace(params, nv=cache.n_pairs)
     surf = live.extract(ex, params)
     radius = prepared.options.radius or prepared.job.voxel_size / 2
     obj = result_object.make_result_object(
@@ -193,6 +194,7 @@ def finish_run(scene, prepared: PreparedRun, outcome: worker_run.Outcome, view_l
     with live.suspended():
         s = obj.surfacenet
         s.tau, s.gamma, s.nv = params.tau, params.gamma, params.nv
+        s.subvoxel = params.subvoxel
         s.use_adaptive = params.beta is not None
         if params.beta is not None:
             s.beta = params.beta

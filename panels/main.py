@@ -150,6 +150,7 @@ def _draw_params(layout, s) -> None:
     sub.prop(s, "beta")
     col.prop(s, "gamma", slider=True)
     col.prop(s, "nv")
+    col.prop(s, "subvoxel")
 
 
 class SURFACENET_PT_result(_SidebarPanel, bpy.types.Panel):

@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--beta", type=float, default=None, help="adaptive threshold trade-off (enables it)")
     r.add_argument("--adaptive", action="store_true", help="adaptive threshold with beta = 6")
     r.add_argument("--nv", type=int, default=5, help="view pairs per cube")
+    r.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=True,
+                   help="points at sub-voxel positions (the probability-weighted centre of each point's 3×3×3 "
+                        "neighbourhood); --no-subvoxel gives voxel centres")
     r.add_argument("--device", default="auto")
     r.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"])
     r.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
@@ -91,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--beta", type=float, default=None)
     m.add_argument("--adaptive", action="store_true")
     m.add_argument("--nv", type=int, default=None, help="view pairs to fuse (default: all the cache has)")
+    m.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=True,
+                   help="points at sub-voxel positions (default) or voxel centres")
 
     e = sub.add_parser("evaluate", help="DTU-style accuracy and completeness against reference points")
     e.add_argument("points", help="reconstructed PLY")
@@ -130,7 +135,7 @@ def cmd_reconstruct(a) -> int:
     report = os.path.abspath(a.report) if a.report else os.path.splitext(out)[0] + ".report.json"
     job = Job(
         cameras=cams, bbox=bbox, voxel_size=voxel, cube_size=a.cube_size,
-        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv),
+        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv, subvoxel=a.subvoxel),
         device=a.device, weights=a.weights,
         outputs={"ply": out, "cache": cache, "report": report},
     )
@@ -178,7 +183,7 @@ def cmd_merge(a) -> int:
 
     cache = merge_caches([load_cache(p) for p in a.parts])
     beta = a.beta if a.beta is not None else (6.0 if a.adaptive else None)
-    params = Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv or cache.n_pairs)
+    params = Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv or cache.n_pairs, subvoxel=a.subvoxel)
     params.validate()
     surface = extract_surface(cache, params)
     out = os.path.abspath(a.out)

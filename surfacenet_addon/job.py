@@ -43,6 +43,9 @@ class Params:
     """Number of view pairs fused per cube (N_v)."""
     adaptive_iterations: int = 8
     """Iterations of the adaptive threshold."""
+    subvoxel: bool = True
+    """Move each point to the probability-weighted centre of its 3×3×3 neighbourhood
+    (subvoxel.py); False gives voxel centres, the paper's output."""
 
     def validate(self) -> None:
         if not 0.0 < self.tau < 1.0:
@@ -103,6 +106,7 @@ class Job:
             "gamma": self.params.gamma,
             "beta": self.params.beta,
             "nv": self.params.nv,
+            "subvoxel": bool(self.params.subvoxel),
             "device": self.device,
             "weights": self.weights,
             "outputs": dict(self.outputs),
@@ -141,6 +145,7 @@ def job_from_json(d: dict, base_dir: str) -> Job:
         gamma=float(d.get("gamma", 0.8)),
         beta=None if d.get("beta") is None else float(d["beta"]),
         nv=int(d.get("nv", 5)),
+        subvoxel=bool(d.get("subvoxel", True)),
     )
     outputs = {"ply": "points.ply", "cache": "result.npz", "report": "report.json"}
     outputs.update(d.get("outputs") or {})

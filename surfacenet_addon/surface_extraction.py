@@ -1,7 +1,8 @@
 """From a result cache and parameters (τ, γ, β, N_v) to surface points.
 
     fusion (fusion.py) → ray-pooling votes (thinning.py) → threshold: τ, or τ_C per cube
-    with β (adaptive_threshold.py) → the core voxels that pass become points.
+    with β (adaptive_threshold.py) → the core voxels that pass become points, moved to
+    sub-voxel positions unless params.subvoxel is off (subvoxel.py).
 
 Only `voxel_core` rows become points, so each grid voxel is reported at most once; the
 other rows still take part in ray pooling (within their cube) and in the adaptive
@@ -10,7 +11,7 @@ threshold (the overlaps). Points come in cache row order.
 The add-on calls this while the user drags a slider, so `Extractor` keeps what each change
 can reuse: the rays grouped for pooling and the cube overlaps once per cache, fused
 probabilities and votes per N_v (a τ or γ change is then a comparison), level counts per
-(N_v, γ), the adaptive result per (N_v, γ, β, iterations). `extract_surface(cache, params)` is the one-shot form.
+(N_v, γ), the adaptive result per (N_v, γ, β, iterations), sub-voxel offsets per N_v. `extract_surface(cache, params)` is the one-shot form.
 
 numpy only: Blender's Python imports this module too.
 """
@@ -26,6 +27,7 @@ from .errors import InputError
 from .fusion import fuse
 from .job import Params
 from .result_cache import ResultCache
+from .subvoxel import centroid_offsets
 from .thinning import RayGroups, above, pooled_votes, ray_groups, vote_fraction, vote_passes
 
 
@@ -34,7 +36,7 @@ class SurfacePoints:
     """The extracted surface: one point per surface voxel."""
 
     points: np.ndarray
-    """(N, 3) float64 world positions, origin + voxel_coords · voxel_size."""
+    """(N, 3) float64 world positions: origin + (voxel_coords + sub-voxel offset) · voxel_size."""
     colors: np.ndarray
     """(N, 3) uint8 voxel colours."""
     probs: np.ndarray
@@ -59,6 +61,7 @@ class _NvState:
         self.passes: dict[float, np.ndarray] = {}
         self.counts: dict[float, np.ndarray] = {}
         self.adaptive: dict[tuple, adaptive.AdaptiveResult] = {}
+        self.offsets: np.ndarray | None = None  # (M, 3) float16 sub-voxel offsets, see Extractor._offsets
 
 
 class Extractor:
@@ -70,9 +73,12 @@ class Extractor:
     #: How many N_v values keep their arrays (each holds a few bytes per candidate voxel).
     KEEP_NV = 2
 
-    def __init__(self, cache: ResultCache):
+    def __init__(self, cache: ResultCache, one_shot: bool = False):
         cache.validate()
         self.cache = cache
+        # A live Extractor computes every row's sub-voxel offset once per N_v, so that a
+        # later τ, γ or β change only indexes them; a one-shot extraction needs its rows' only.
+        self._one_shot = one_shot
         # Slots of weight 0 (or padding) are neither fused nor counted as views.
         pairs = cache.cube_pairs.astype(np.int16, copy=True)
         pairs[~(cache.cube_pair_weights > 0)] = -1
@@ -136,6 +142,19 @@ class Extractor:
             st.adaptive[key] = res
         return res, counts
 
+    def _offsets(self, st: _NvState, rows: np.ndarray) -> np.ndarray:
+        """Sub-voxel offsets (voxels) of `rows`, rounded through float16 (6 B a row when kept),
+        so that a one-shot and a live extraction give the same points."""
+        c = self.cache
+        if st.offsets is None:
+            some = rows if self._one_shot else None
+            off = centroid_offsets(c.voxel_coords, c.voxel_cube, c.cube_origins, c.cube_size, st.probs, some)
+            off = off.astype(np.float16)
+            if some is not None:
+                return off.astype(np.float32)
+            st.offsets = off
+        return st.offsets[rows].astype(np.float32)
+
     # -- the public call -----------------------------------------------------------------
     def surface_rows(self, params: Params) -> tuple[np.ndarray, adaptive.AdaptiveResult | None]:
         """Cache rows that become points for `params`, and the adaptive result (or None)."""
@@ -162,8 +181,11 @@ class Extractor:
         """The surface points for `params`."""
         rows, res = self.surface_rows(params)
         c = self.cache
-        pts = c.origin[None, :] + c.voxel_coords[rows].astype(np.float64) * c.voxel_size
         st = self._states[int(params.nv)]
+        idx = c.voxel_coords[rows].astype(np.float64)
+        if params.subvoxel:
+            idx += self._offsets(st, rows)
+        pts = c.origin[None, :] + idx * c.voxel_size
         return SurfacePoints(
             points=pts,
             colors=c.voxel_colors[rows],
@@ -176,4 +198,4 @@ class Extractor:
 
 def extract_surface(cache: ResultCache, params: Params) -> SurfacePoints:
     """Surface points of `cache` for `params` (τ, γ, β, N_v), in one call."""
-    return Extractor(cache).extract(params)
+    return Extractor(cache, one_shot=True).extract(params)

@@ -108,7 +108,9 @@ def test_a_scene_whose_up_is_another_axis_gives_the_upright_scenes_surface(tmp_p
         rec = reconstruct(turned, RunOptions(threads=1, precision="fp32"))
         assert rec.report["network_up"] == up
         dist, _ = cKDTree(rec.surface.points).query(upright.surface.points @ Q.T)
-        assert (dist < 1e-6 * job.voxel_size).mean() > 0.99
+        # the same points; sub-voxel offsets, summed in another order and kept as float16,
+        # may differ in their last bits
+        assert (dist < 1e-4 * job.voxel_size).mean() > 0.99
         assert abs(len(rec.surface.points) - len(upright.surface.points)) <= 0.01 * len(upright.surface.points)
         # the network left in the grid's frame sees the turned scene on its side: another surface
         turned.up = "+z"

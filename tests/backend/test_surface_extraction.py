@@ -66,7 +66,7 @@ def hand_cache():
 def test_hand_built_cache(tau, gamma, rows):
     cache = hand_cache()
     for nv in (1, 2):
-        s = extract_surface(cache, Params(tau=tau, gamma=gamma, nv=nv))
+        s = extract_surface(cache, Params(tau=tau, gamma=gamma, nv=nv, subvoxel=False))
         assert s.rows.tolist() == rows
         want = np.array([10.0, 20.0, 30.0]) + 0.5 * cache.voxel_coords[rows]
         np.testing.assert_allclose(s.points.reshape(-1, 3), want.reshape(-1, 3))

@@ -89,11 +89,12 @@ def test_row_of_takes_the_pipeline_time_and_errors():
 
 def test_ablation_settings_cover_the_paper_grid():
     s = V.ablation_settings()
-    grid = [(x["tau"], x["gamma"]) for x in s if x["beta"] is None and "nv" not in x]
+    grid = [(x["tau"], x["gamma"]) for x in s if x["beta"] is None and "nv" not in x and "subvoxel" not in x]
     assert sorted(grid) == sorted((t, g) for t in (0.5, 0.7, 0.9) for g in (0.0, 0.5, 0.8, 1.0))
     assert [x["beta"] for x in s if x["beta"] is not None] == [0.0, 3.0, 6.0, 9.0]
     assert [x["nv"] for x in s if "nv" in x] == [1, 3, 5]
     assert [x["nv"] for x in V.ablation_settings(nv_max=3) if "nv" in x] == [1, 3]
+    assert [(x["tau"], x["gamma"]) for x in s if x.get("subvoxel") is False] == [(0.7, 0.8)]  # voxel centres
     assert V.setting_label({"tau": 0.7, "gamma": 0.8, "beta": None}) == "τ=0.7 γ=0.8"
     assert V.setting_label({"tau": 0.7, "gamma": 0.8, "beta": None, "nv": 3}) == "N_v=3 τ=0.7 γ=0.8"
     assert V.setting_label({"tau": 0.7, "gamma": 0.8, "beta": 6.0}).startswith("adaptive β=6")

@@ -100,7 +100,7 @@ def test_result_panels(empty_scene, addon, prefs, tmp_path):
     assert bpy.types.SURFACENET_PT_result.poll(bpy.context)
     log = _draw(bpy.types.SURFACENET_PT_result, bpy.context)
     names = [n for kind, n in log if kind == "prop"]
-    assert {"tau", "gamma", "use_adaptive", "beta", "nv"} <= set(names)
+    assert {"tau", "gamma", "use_adaptive", "beta", "nv", "subvoxel"} <= set(names)
     assert any(n.startswith('["Socket_') for n in names)  # the point radius
     assert ("operator", "surfacenet.export_ply") in log
     _draw(bpy.types.SURFACENET_PT_evaluate, bpy.context)

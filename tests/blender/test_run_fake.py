@@ -77,6 +77,30 @@ def test_live_tau_gamma_nv(fake_result, addon):
 
 
 @needs_extraction
+def test_live_subvoxel_toggle(fake_result, addon):
+    from importlib import import_module
+
+    cache = import_module(addon.__name__ + ".surfacenet_addon.result_cache").load_cache(fake_result["surfacenet_cache"])
+    obj, s = fake_result, fake_result.surfacenet
+    assert s.subvoxel  # on by default, as for a new scene
+
+    def lattice_index():
+        co = np.array([v.co for v in obj.data.vertices], np.float64)
+        return (co - cache.origin) / cache.voxel_size
+
+    moved = lattice_index()
+    n = len(moved)
+    s.subvoxel = False
+    centres = lattice_index()
+    assert len(centres) == n == s.point_count  # the same voxels …
+    assert np.abs(centres - np.round(centres)).max() < 1e-3  # … at voxel centres
+    assert np.abs(moved - np.round(moved)).max() > 0.01  # the default had moved them
+    assert np.abs(moved - centres).max() <= 1.0 + 1e-3
+    s.subvoxel = True
+    assert np.allclose(lattice_index(), moved, atol=1e-3)
+
+
+@needs_extraction
 def test_cache_gone(fake_result, addon):
     obj = fake_result
     path = obj["surfacenet_cache"]
