@@ -30,6 +30,8 @@ numpy only: Blender's Python imports this module too.
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,6 +84,8 @@ class RayGroups:
 VOTE_BLOCK = 1 << 14
 #: Rows per block of ray_groups (whole cubes): a block's arrays stay in the CPU caches.
 BLOCK_ROWS = 1 << 16
+#: Most threads ray_groups groups blocks with.
+MAX_GROUP_THREADS = 8
 
 
 def _cube_blocks(voxel_cube: np.ndarray, block_rows: int) -> np.ndarray:
@@ -122,9 +126,10 @@ def ray_groups(
     count_dtype = np.uint8 if 2 * P < 256 else np.int32
     alone_count = np.zeros((2 * P, M), dtype=count_dtype)
     blocks = _cube_blocks(voxel_cube, _block_rows)
-    for a, b in zip(blocks[:-1].tolist(), blocks[1:].tolist()):
-        if a == b:
-            continue
+
+    def group_block(a: int, b: int) -> list:
+        """Rows and ray starts per column of rows a..b (whole cubes); marks alone rows."""
+        parts = [None] * (2 * P)
         # Rays never cross a block: a block holds all rows of its cubes. The key of a row in
         # column j is (cube, pixel) = cube · n_pixels + pixel, the same n_pixels for all j.
         cube = voxel_cube[a:b] - voxel_cube[a:b].min()
@@ -159,10 +164,25 @@ def ray_groups(
             head[1:] = key[1:] != key[:-1]
             alone = head.copy()
             alone[:-1] &= head[1:]
-            alone_count[j, a:b][rows[alone]] = 1
+            alone_count[j, a:b][rows[alone]] = 1  # blocks write disjoint slices
             shared = ~alone
-            rows_parts[j].append(rows[shared].astype(idx) + a)
-            starts_parts[j].append(np.flatnonzero(head[shared]))
+            parts[j] = (rows[shared].astype(idx) + a, np.flatnonzero(head[shared]))
+        return parts
+
+    spans = [(a, b) for a, b in zip(blocks[:-1].tolist(), blocks[1:].tolist()) if a < b]
+    # numpy's sorts release the GIL, so blocks group in parallel on the idle cores (the
+    # network is done by the time the points are extracted).
+    workers = min(len(spans), os.cpu_count() or 1, MAX_GROUP_THREADS)
+    if workers > 1:
+        with ThreadPoolExecutor(workers) as pool:
+            block_parts = list(pool.map(lambda ab: group_block(*ab), spans))
+    else:
+        block_parts = [group_block(a, b) for a, b in spans]
+    for parts in block_parts:
+        for j, part in enumerate(parts):
+            if part is not None:
+                rows_parts[j].append(part[0])
+                starts_parts[j].append(part[1])
     out = RayGroups([], [], cube_pairs, np.zeros((P, M), dtype=count_dtype))
     for j in range(2 * P):
         sizes = [len(r) for r in rows_parts[j]]
