@@ -10,8 +10,9 @@ threshold (the overlaps). Points come in cache row order.
 
 The add-on calls this while the user drags a slider, so `Extractor` keeps what each change
 can reuse: the rays grouped for pooling and the cube overlaps once per cache, fused
-probabilities and votes per N_v (a τ or γ change is then a comparison), level counts per
-(N_v, γ), the adaptive result per (N_v, γ, β, iterations), sub-voxel offsets per N_v. `extract_surface(cache, params)` is the one-shot form.
+probabilities, votes and sub-voxel offsets per N_v (a τ or γ change is then a comparison),
+level counts per (N_v, γ), the adaptive result per (N_v, γ, β, iterations).
+`extract_surface(cache, params)` is the one-shot form.
 
 numpy only: Blender's Python imports this module too.
 """
