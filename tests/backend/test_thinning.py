@@ -106,6 +106,22 @@ def test_blocked_groups_and_votes_match_brute_force(block_rows, vote_block, monk
             np.testing.assert_array_equal(pooled_votes(p, groups, nv)[0], want)
 
 
+def test_threaded_grouping_equals_one_thread(monkeypatch):
+    # Blocks are grouped on several threads; their parts must come back in block order.
+    cache = synthetic_cache(8, cubes=(4, 3, 1), s=6, m=1, P=3, V=5, ties=4)
+    pairs = _masked_pairs(cache)
+    out = {}
+    for threads in (1, 4):
+        monkeypatch.setattr(thinning, "MAX_GROUP_THREADS", threads)
+        monkeypatch.setattr(thinning.os, "cpu_count", lambda: 4)
+        out[threads] = ray_groups(cache.voxel_cube, cache.voxel_rays, pairs, _block_rows=20)
+    for j in range(len(out[1].rows)):
+        np.testing.assert_array_equal(out[1].rows[j], out[4].rows[j])
+        np.testing.assert_array_equal(out[1].starts[j], out[4].starts[j])
+    np.testing.assert_array_equal(out[1].single_votes, out[4].single_votes)
+    assert sum(len(r) for r in out[4].rows) > 0
+
+
 @pytest.mark.parametrize("seed", [5, 6])
 def test_thin_matches_brute_force_with_per_cube_tau(seed):
     cache = synthetic_cache(seed, cubes=(2, 1, 2), s=6, m=1, P=3, V=4, ties=8)
