@@ -186,6 +186,9 @@ class Extractor:
         idx = c.voxel_coords[rows].astype(np.float64)
         if params.subvoxel:
             idx += self._offsets(st, rows)
+            # Candidates beyond the grid (in a cube's margin) may pull an edge voxel outwards:
+            # points stay inside the volume, whose faces lie half a voxel past the outer centres.
+            np.clip(idx, -0.5, c.grid_shape.astype(np.float64) - 0.5, out=idx)
         pts = c.origin[None, :] + idx * c.voxel_size
         return SurfacePoints(
             points=pts,

@@ -116,3 +116,30 @@ def test_job_file_keeps_the_choice(tmp_path):
     d = job.to_json()
     del d["subvoxel"]  # a job written before the option: on
     assert job_from_json(d, str(tmp_path)).params.subvoxel is True
+
+
+def test_points_stay_inside_the_volume():
+    # The cube's margin reaches one voxel past the grid (x = −1), where the network saw a
+    # stronger layer than the grid's first one (x = 0): the centroid pulls those points to
+    # x ≈ −0.67 voxel, beyond the volume's face at −0.5. They stop at the face.
+    s, g = 6, 4
+    loc = np.stack(np.meshgrid(*[np.arange(s)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    coords = loc + np.array([-1, -1, -1])
+    p = np.where(coords[:, 0] == -1, 1.0, np.where(coords[:, 0] == 0, 0.5, 0.0))
+    keep = p > 0
+    coords, p = coords[keep], p[keep]
+    M = len(coords)
+    core = ((coords >= 0) & (coords < g)).all(1)
+    cache = ResultCache(
+        voxel_size=1.0, floor=0.3, origin=np.zeros(3), grid_shape=np.array([g, g, g]), cube_size=s, cube_margin=1,
+        cube_origins=np.array([[-1, -1, -1]], np.int32), cube_pairs=np.array([[[0, 1]]], np.int16),
+        cube_pair_weights=np.ones((1, 1), np.float32), voxel_coords=coords.astype(np.int32),
+        voxel_cube=np.zeros(M, np.int32), voxel_core=core, voxel_pair_probs=p[:, None].astype(np.float16),
+        voxel_rays=np.full((M, 2), -1, np.int32), voxel_colors=np.zeros((M, 3), np.uint8),
+        camera_names=np.array(["a", "b"]), cube_done=np.ones(1, bool),
+    )
+    off = centroid_offsets(cache.voxel_coords, cache.voxel_cube, cache.cube_origins, s, p.astype(np.float32))
+    assert off[core & (coords[:, 1] == 1) & (coords[:, 2] == 1), 0].min() == pytest.approx(-1 / 1.5, abs=1e-6)
+    pts = Extractor(cache).extract(Params(tau=0.4, gamma=0.0, nv=1)).points
+    assert len(pts) == core.sum()
+    assert pts[:, 0].min() == pytest.approx(-0.5) and np.all(pts >= -0.5) and np.all(pts <= g - 0.5)
