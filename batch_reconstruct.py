@@ -9,9 +9,9 @@ in a blocking loop, since Blender's timers never fire while a script holds the m
 Progress goes to stderr. Exit codes: 0 done, 2 bad input or a backend failure (the message
 says which), 3 cancelled (Ctrl+C), 1 an internal error.
 
-Options --tau, --gamma, --beta/--adaptive, --nv, --[no-]subvoxel, --voxel-size, --cube-size override the
-scene's SurfaceNet settings; --out writes the points as PLY, --save the .blend with the
-point object in it.
+Options --tau, --gamma, --beta/--adaptive, --nv, --[no-]subvoxel, --voxel-size, --cube-size
+override the scene's SurfaceNet settings; --out writes the points as PLY, --save the .blend
+with the point object in it.
 """
 from __future__ import annotations
 
