@@ -124,7 +124,7 @@ def test_batch_end_to_end(rendered, addon, tmp_path):
     blend, weights = rendered
     out_ply, out_blend = tmp_path / "points.ply", tmp_path / "result.blend"
     cmd = [sys.executable, os.path.join(ROOT, "batch_reconstruct.py"), "--blend", blend, "--voxel-size", "0.05",
-           "--nv", "2", "--tau", "0.5", "--gamma", "0", "--device", "cpu", "--backend-python", BACKEND_PYTHON,
+           "--nv", "2", "--tau", "0.5", "--gamma", "0", "--no-subvoxel", "--device", "cpu", "--backend-python", BACKEND_PYTHON,
            "--cache-dir", str(tmp_path / "cache"), "--out", str(out_ply), "--save", str(out_blend)]
     if weights:
         cmd += ["--weights", weights]
@@ -137,6 +137,11 @@ def test_batch_end_to_end(rendered, addon, tmp_path):
     res = addon.operators.result_object.result_objects(bpy.context.scene)
     assert len(res) == 1 and len(res[0].data.vertices) == len(pts)
     assert res[0].surfacenet.tau == pytest.approx(0.5)
+    # --no-subvoxel reached the worker and the result object: points at voxel centres
+    assert res[0].surfacenet.subvoxel is False
+    cache = import_module(addon.__name__ + ".surfacenet_addon.result_cache").load_cache(res[0]["surfacenet_cache"])
+    lattice = (pts - cache.origin) / cache.voxel_size
+    assert np.abs(lattice - np.round(lattice)).max() < 1e-3
 
 
 def test_batch_failure_exit_code(rendered, tmp_path):
