@@ -55,6 +55,20 @@ def test_neighbours_come_from_the_same_cube_and_rows_select():
     assert np.all(np.abs(full) <= 1)
 
 
+def _one_cube_cache(coords, probs, core, s: int, m: int, origin, grid: int, floor: float) -> ResultCache:
+    """A cache of one cube (origin, edge s, margin m) in a grid of grid³ voxels, one pair,
+    with the rows coords (M, 3) of probabilities probs (M,) and core flags core (M,)."""
+    M = len(coords)
+    return ResultCache(
+        voxel_size=1.0, floor=floor, origin=np.zeros(3), grid_shape=np.array([grid] * 3), cube_size=s, cube_margin=m,
+        cube_origins=np.array([origin], np.int32), cube_pairs=np.array([[[0, 1]]], np.int16),
+        cube_pair_weights=np.ones((1, 1), np.float32), voxel_coords=np.asarray(coords, np.int32),
+        voxel_cube=np.zeros(M, np.int32), voxel_core=core, voxel_pair_probs=np.asarray(probs)[:, None].astype(np.float16),
+        voxel_rays=np.full((M, 2), -1, np.int32), voxel_colors=np.zeros((M, 3), np.uint8),
+        camera_names=np.array(["a", "b"]), cube_done=np.ones(1, bool),
+    )
+
+
 def _tilted_plane_cache(s: int = 12, m: int = 2) -> tuple[ResultCache, np.ndarray, float]:
     """One cube whose probability falls off with the distance to a tilted plane."""
     normal = np.array([0.3, -0.2, 1.0])
@@ -65,17 +79,8 @@ def _tilted_plane_cache(s: int = 12, m: int = 2) -> tuple[ResultCache, np.ndarra
     probs = np.exp(-(d**2) / 2.0).astype(np.float32)
     keep = probs > 0.05
     coords, probs = coords[keep], probs[keep]
-    M = len(coords)
     core = ((coords >= m) & (coords < s - m)).all(axis=1)
-    cache = ResultCache(
-        voxel_size=1.0, floor=0.05, origin=np.zeros(3), grid_shape=np.array([s, s, s]), cube_size=s, cube_margin=m,
-        cube_origins=np.zeros((1, 3), np.int32), cube_pairs=np.array([[[0, 1]]], np.int16),
-        cube_pair_weights=np.ones((1, 1), np.float32), voxel_coords=coords.astype(np.int32),
-        voxel_cube=np.zeros(M, np.int32), voxel_core=core, voxel_pair_probs=probs[:, None].astype(np.float16),
-        voxel_rays=np.full((M, 2), -1, np.int32), voxel_colors=np.zeros((M, 3), np.uint8),
-        camera_names=np.array(["a", "b"]), cube_done=np.ones(1, bool),
-    )
-    return cache, normal, offset
+    return _one_cube_cache(coords, probs, core, s, m, (0, 0, 0), s, floor=0.05), normal, offset
 
 
 def test_subvoxel_points_lie_closer_to_a_tilted_plane():
@@ -123,21 +128,12 @@ def test_points_stay_inside_the_volume():
     # stronger layer than the grid's first one (x = 0): the centroid pulls those points to
     # x ≈ −0.67 voxel, beyond the volume's face at −0.5. They stop at the face.
     s, g = 6, 4
-    loc = np.stack(np.meshgrid(*[np.arange(s)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    coords = loc + np.array([-1, -1, -1])
+    coords, _ = _dense_cube(np.zeros((s, s, s)), origin=(-1, -1, -1))
     p = np.where(coords[:, 0] == -1, 1.0, np.where(coords[:, 0] == 0, 0.5, 0.0))
     keep = p > 0
     coords, p = coords[keep], p[keep]
-    M = len(coords)
     core = ((coords >= 0) & (coords < g)).all(1)
-    cache = ResultCache(
-        voxel_size=1.0, floor=0.3, origin=np.zeros(3), grid_shape=np.array([g, g, g]), cube_size=s, cube_margin=1,
-        cube_origins=np.array([[-1, -1, -1]], np.int32), cube_pairs=np.array([[[0, 1]]], np.int16),
-        cube_pair_weights=np.ones((1, 1), np.float32), voxel_coords=coords.astype(np.int32),
-        voxel_cube=np.zeros(M, np.int32), voxel_core=core, voxel_pair_probs=p[:, None].astype(np.float16),
-        voxel_rays=np.full((M, 2), -1, np.int32), voxel_colors=np.zeros((M, 3), np.uint8),
-        camera_names=np.array(["a", "b"]), cube_done=np.ones(1, bool),
-    )
+    cache = _one_cube_cache(coords, p, core, s, 1, (-1, -1, -1), g, floor=0.3)
     off = centroid_offsets(cache.voxel_coords, cache.voxel_cube, cache.cube_origins, s, p.astype(np.float32))
     assert off[core & (coords[:, 1] == 1) & (coords[:, 2] == 1), 0].min() == pytest.approx(-1 / 1.5, abs=1e-6)
     pts = Extractor(cache).extract(Params(tau=0.4, gamma=0.0, nv=1)).points
