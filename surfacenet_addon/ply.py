@@ -1,8 +1,8 @@
-"""Point clouds as PLY files.
+"""Point clouds (and meshes) as PLY files.
 
 Writes binary little-endian vertex-only PLY: x y z float32, optional nx ny nz float32,
-optional red green blue uchar. Reads the vertex element of binary (little or big endian)
-and ASCII PLY files with scalar properties of any PLY type; other elements before the
+optional red green blue uchar; write_mesh_ply adds a face element of triangles. Reads the
+vertex element of binary (little or big endian) and ASCII PLY files with scalar properties of any PLY type; other elements before the
 vertices may hold lists only in ASCII files. Colours come back as uint8 (float colours in
 [0, 1] are scaled by 255).
 
@@ -57,6 +57,45 @@ def write_ply(path: str, points: np.ndarray, colors: np.ndarray | None = None, n
         with open(tmp, "wb") as f:
             f.write(("\n".join(header) + "\n").encode("ascii"))
             f.write(data.tobytes())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def write_mesh_ply(path: str, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None = None) -> None:
+    """Write a triangle mesh, vertices (V, 3), faces (F, 3) int and per-vertex colors (V, 3)
+    uint8 or None, to a binary little-endian PLY (a vertex element as write_ply's, then a face
+    element of `uchar int` vertex_indices lists), atomically."""
+    verts = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    tris = np.asarray(faces).reshape(-1, 3)
+    n = verts.shape[0]
+    if tris.size and (tris.min() < 0 or tris.max() >= n):
+        raise ValueError(f"faces refer to vertices outside 0..{n - 1}")
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colors is not None:
+        colors = np.asarray(colors).reshape(-1, 3)
+        if colors.shape[0] != n:
+            raise ValueError(f"{colors.shape[0]} colours for {n} vertices")
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    vdata = np.empty(n, dtype=fields)
+    vdata["x"], vdata["y"], vdata["z"] = verts.T
+    if colors is not None:
+        vdata["red"], vdata["green"], vdata["blue"] = np.clip(colors, 0, 255).astype(np.uint8).T
+    fdata = np.empty(tris.shape[0], dtype=[("n", "u1"), ("v", "<i4", (3,))])
+    fdata["n"] = 3
+    fdata["v"] = tris
+    names = {"<f4": "float", "u1": "uchar"}
+    header = ["ply", "format binary_little_endian 1.0", "comment SurfaceNet for Blender", f"element vertex {n}"]
+    header += [f"property {names[t]} {name}" for name, t in fields]
+    header += [f"element face {tris.shape[0]}", "property list uchar int vertex_indices", "end_header"]
+    tmp = path + ".tmp"
+    try:
+        with open(tmp, "wb") as f:
+            f.write(("\n".join(header) + "\n").encode("ascii"))
+            f.write(vdata.tobytes())
+            f.write(fdata.tobytes())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -113,6 +113,10 @@ class Extractor:
             st.passes[gamma] = out
         return out
 
+    def fused(self, nv: int) -> np.ndarray:
+        """(M,) fused probabilities of every row for N_v (kept per N_v, see KEEP_NV)."""
+        return self._state(int(nv)).probs
+
     def groups(self) -> RayGroups:
         """The cache's rays, grouped for pooling (computed once per cache)."""
         if self._groups is None:
