@@ -1,11 +1,14 @@
 """`python -m surfacenet_addon bench`: the matmul peak and SurfaceNet's throughput, one run.
 
-Prints, for each device (the CPU, and CUDA when a GPU is present):
-- the bf16 and fp32 matmul peak (GFLOP/s, best over a few square sizes);
-- SurfaceNet throughput in cube pairs per second at s = 32 and 64, fp32 and bf16, a few
-  batch sizes, for the plain model (autocast, as training runs it) and for the inference
-  form (`inference.optimise`);
+Prints, for each device (the CPU, and CUDA when a GPU is present), in each precision the
+device runs natively (runtime.DeviceCapability; the others are skipped, and it says why):
+- the matmul peak (GFLOP/s, best over a few square sizes);
+- SurfaceNet throughput in cube pairs per second at s = 32 and 64, a few batch sizes, for
+  the plain model (autocast, as training runs it) and for the inference form
+  (`inference.optimise`);
 - the ratio of the network's achieved FLOP rate to the matmul peak of the same precision.
+An emulated precision (bf16 on an AVX2 CPU) would take many minutes and rate nothing the
+product uses, so it is never timed.
 
 The network's FLOPs are counted from its layer shapes (`network_flops`: 2·Cin·Cout·k³ per
 output voxel of every convolution; BN, ReLU, pooling and upsampling are not counted).
@@ -17,24 +20,22 @@ comparable (a burst of load hits both), and the best of N filters pre-emptions. 
 discounts time-slicing by other processes (see docs/BENCHMARKS.md).
 
 `--json`: the last line printed is one JSON object (keys documented in docs/BENCHMARKS.md).
-`--quick`: bf16 at s = 32, batch 4 only, two rounds: a smoke test (a few seconds).
+`--quick`: the device's best native precision at s = 32, batch 4 only, two rounds: a smoke
+test (seconds).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 
 import torch
 
 from .inference import optimise
-from .runtime import Runtime, cpu_has_fast_bf16
+from .runtime import PRECISIONS, Runtime, cpu_capability, device_capability
 from .surfacenet import SurfaceNet, SurfaceNetConfig
-
-PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 
 def network_flops(s: int, config: SurfaceNetConfig = SurfaceNetConfig(), per_layer: bool = False):
@@ -126,13 +127,21 @@ def _default_batches(device: torch.device, precision: str, s: int) -> list:
     return {32: [1, 4, 8], 64: [1, 2]}.get(s, [1])
 
 
-def _plan(args, device) -> list:
+def native_plan(args, native: tuple) -> tuple[list, dict]:
+    """(the precisions to time, the asked-for ones skipped) on a device whose native
+    precisions are `native` (best first)."""
+    asked = [native[0]] if args.quick else (args.precisions or list(native))
+    keep = [p for p in asked if p in native]
+    return keep, [p for p in asked if p not in native]
+
+
+def _plan(args, device, precisions) -> list:
     """(variant, precision, s, batch) of every network case."""
     if args.quick:
-        return [(v, "bf16", 32, 4) for v in args.variants]
+        return [(v, precisions[0], 32, 4) for v in args.variants]
     return [
         (v, p, s, b)
-        for p in args.precisions
+        for p in precisions
         for s in args.sizes
         for b in (args.batches or _default_batches(device, p, s))
         for v in args.variants
@@ -142,19 +151,21 @@ def _plan(args, device) -> list:
 def bench_device(args, device: torch.device) -> dict:
     """All measurements on one device; returns the flat result dict (unprefixed keys)."""
     clock = _clock(args.clock if device.type == "cpu" else "wall")
-    precisions = sorted({p for _, p, _, _ in _plan(args, device)} | {"fp32", "bf16"}, key=["fp32", "bf16", "fp16"].index)
+    cap = device_capability(str(device) if device.type != "cuda" else f"cuda:{device.index or 0}")
+    precisions, skipped = native_plan(args, cap.native)
+    skipped = {p: cap.why_not.get(p, "not native on this device") for p in skipped}
     if device.type == "cuda":
         torch.backends.cuda.matmul.allow_tf32 = False
         torch.backends.cudnn.allow_tf32 = False
         sizes = [4096, 8192] if not args.quick else [4096]
     else:
-        sizes = [2048] if args.quick else [1024, 2048, 4096]
+        sizes = [2048] if args.quick else [1024, 2048]  # 4096 adds seconds, not peak (docs/BENCHMARKS.md)
     cases, flops = {}, {}
     for p in precisions:
         for n in sizes:
             cases[("matmul", p, n)], flops[("matmul", p, n)] = _matmul_case(PRECISIONS[p], n, device)
     model = SurfaceNet(SurfaceNetConfig()).eval()  # random weights: the speed does not depend on them
-    plan = _plan(args, device)
+    plan = _plan(args, device, precisions)
     for v, p, s, b in plan:
         cases[(v, p, s, b)] = _net_case(model, v, PRECISIONS[p], s, b, device)
         flops[(v, p, s, b)] = network_flops(s) * b
@@ -164,7 +175,10 @@ def bench_device(args, device: torch.device) -> dict:
     best = _measure(cases, args.rounds, clock, device, inner)
     wall = time.perf_counter() - t0
     res = {
-        "device": torch.cuda.get_device_name(device) if device.type == "cuda" else _cpu_name(),
+        "device": cap.name,
+        "kernels": cap.kernels,
+        "native_precisions": list(cap.native),
+        "skipped_precisions": skipped,
         "threads": torch.get_num_threads() if device.type == "cpu" else None,
         "clock": args.clock if device.type == "cpu" else "wall",
         "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", ""),
@@ -208,22 +222,13 @@ def bench_device(args, device: torch.device) -> dict:
     return res
 
 
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
-
-
 def _print_table(res: dict, prefix: str, out):
     dev = prefix.rstrip("_") or "cpu"
     omp = f"  OMP_WAIT_POLICY={res['omp_wait_policy']}" if res.get("omp_wait_policy") else ""
-    out.write(f"\n== {dev}: {res['device']}  threads {res['threads']}{omp}  clock {res['clock']}  "
+    out.write(f"\n== {dev}: {res['device']} ({res['kernels']})  threads {res['threads']}{omp}  clock {res['clock']}  "
               f"rounds {res['rounds']}  load {res['loadavg_before']} -> {res['loadavg_after']}  ({res['seconds']} s)\n")
+    for p, why in res["skipped_precisions"].items():
+        out.write(f"skipped {p}: {why}\n")
     for p in ("fp32", "bf16", "fp16"):
         if f"matmul_{p}_gflops" in res:
             sizes = ", ".join(f"{n}: {g:.0f}" for n, g in res[f"matmul_{p}_by_size"].items())
@@ -244,16 +249,17 @@ def _print_table(res: dict, prefix: str, out):
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m surfacenet_addon bench", description=__doc__.splitlines()[0])
     p.add_argument("--json", action="store_true", help="end with one JSON line of all figures")
-    p.add_argument("--quick", action="store_true", help="bf16, s=32, batch 4, two rounds (smoke test)")
+    p.add_argument("--quick", action="store_true", help="best native precision, s=32, batch 4, two rounds (smoke test)")
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"],
                    help="auto: the CPU, and CUDA too when a GPU is present")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads on the CPU (default: all cores)")
-    p.add_argument("--rounds", type=int, default=None, help="interleaved rounds, best one kept (default 5, quick 2)")
+    p.add_argument("--rounds", type=int, default=None, help="interleaved rounds, best one kept (default 3, quick 2)")
     p.add_argument("--clock", choices=["wall", "cpu"], default="wall",
                    help="cpu: process CPU time (use with --threads 1 on a loaded machine)")
     p.add_argument("--sizes", type=lambda t: [int(v) for v in t.split(",")], default=[32, 64], help="cube sizes, e.g. 32,64")
     p.add_argument("--batches", type=lambda t: [int(v) for v in t.split(",")], default=None, help="batch sizes, e.g. 1,4,8")
-    p.add_argument("--precisions", type=lambda t: t.split(","), default=["fp32", "bf16"], help="e.g. fp32,bf16")
+    p.add_argument("--precisions", type=lambda t: t.split(","), default=None,
+                   help="e.g. fp32,bf16 (default: those the device runs natively; others are skipped)")
     p.add_argument("--variants", type=lambda t: t.split(","), default=["plain", "optimised"],
                    help="plain (autocast model) and/or optimised (inference.optimise)")
     return p
@@ -262,8 +268,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     if args.rounds is None:
-        args.rounds = 2 if args.quick else 5
-    bad = [v for v in args.variants if v not in ("plain", "optimised")] + [p for p in args.precisions if p not in PRECISIONS]
+        args.rounds = 2 if args.quick else 3
+    bad = [v for v in args.variants if v not in ("plain", "optimised")] + [p for p in args.precisions or [] if p not in PRECISIONS]
     if bad:
         print(f"error: unknown variant or precision: {', '.join(bad)}", file=sys.stderr)
         return 2
@@ -278,8 +284,9 @@ def main(argv=None) -> int:
 
 def _run(args) -> int:
     out = sys.stdout
-    out.write(f"torch {torch.__version__}, {os.cpu_count()} CPUs, AMX/AVX512-BF16: {cpu_has_fast_bf16()}, "
-              f"oneDNN: {torch.backends.mkldnn.is_available()}\n")
+    cap = cpu_capability()
+    out.write(f"torch {torch.__version__}, {os.cpu_count()} CPUs: {cap.name} ({cap.kernels}), native on the CPU: "
+              f"{', '.join(cap.native)}, oneDNN: {torch.backends.mkldnn.is_available()}\n")
     devices = []
     if args.device in ("auto", "cpu"):
         devices.append(torch.device("cpu"))

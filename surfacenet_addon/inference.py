@@ -229,15 +229,16 @@ def optimise(model: SurfaceNet, runtime) -> nn.Module:
     """The fastest exact inference form of `model` for a `runtime.Runtime`.
 
     CPU with bf16 or fp32: FusedSurfaceNet (oneDNN fused convolutions, channels_last_3d, the
-    full-resolution layers one sample at a time). CUDA: FusedSurfaceNet with plain ops in
-    the runtime's dtype on the whole batch, and cuDNN autotuning on. The model's running
+    full-resolution layers one sample at a time). CUDA and MPS: FusedSurfaceNet with plain ops
+    in the runtime's dtype on the whole batch (and cuDNN autotuning on CUDA). The model's running
     BN statistics are used (eval semantics) whatever its mode; it is not modified.
     The returned module ignores autocast (it already runs in its dtype); its output is in
     that dtype, so call `.float()` on it as on an autocast output.
     """
     dev = torch.device(runtime.device)
-    if dev.type == "cuda":
-        torch.backends.cudnn.benchmark = True
+    if dev.type in ("cuda", "mps"):
+        if dev.type == "cuda":
+            torch.backends.cudnn.benchmark = True
         return FusedSurfaceNet(model, runtime.dtype, fused=False, device=dev, full_res_chunk=None)
     dtype = runtime.dtype if runtime.dtype in (torch.float32, torch.bfloat16) else torch.float32
     return FusedSurfaceNet(model, dtype, device=dev)

@@ -4,6 +4,7 @@ import json
 import torch
 
 from surfacenet_addon import bench
+from surfacenet_addon.runtime import cpu_capability
 from surfacenet_addon.surfacenet import SurfaceNetConfig
 
 
@@ -36,12 +37,34 @@ def test_quick_json(capsys):
     assert torch.get_num_threads() == threads
     last = capsys.readouterr().out.strip().splitlines()[-1]
     res = json.loads(last)
-    for key in ("matmul_bf16_gflops", "matmul_fp32_gflops", "net_bf16_s32_gflops", "efficiency_bf16_s32"):
+    best = cpu_capability().native[0]  # bf16 on AMX / AVX512-BF16 CPUs, fp32 elsewhere
+    assert res["native_precisions"] == list(cpu_capability().native)
+    for key in (f"matmul_{best}_gflops", f"net_{best}_s32_gflops", f"efficiency_{best}_s32"):
         assert res[key] > 0, key
-    assert abs(res["efficiency_bf16_s32"] - res["net_bf16_s32_gflops"] / res["matmul_bf16_gflops"]) < 2e-3
-    assert res["net_bf16_s32_batch"] >= 4
+    assert abs(res[f"efficiency_{best}_s32"] - res[f"net_{best}_s32_gflops"] / res[f"matmul_{best}_gflops"]) < 2e-3
+    assert res[f"net_{best}_s32_batch"] >= 4
     rows = res["results"]
     assert {r["variant"] for r in rows} == {"plain", "optimised"}
+    assert {r["precision"] for r in rows} == {best}
     for r in rows:
         assert r["cubes_per_s"] > 0 and r["ms_per_cube"] > 0
         assert abs(r["gflops"] - bench.network_flops(32) * r["cubes_per_s"] / 1e9) < 0.01 * r["gflops"] + 0.5
+
+
+def test_only_native_precisions_are_timed_and_the_rest_is_said(capsys):
+    """An emulated precision is never timed (bf16 on an AVX2 CPU took minutes); asking for it
+    names it as skipped with the reason, and the native one is still measured."""
+    cap = cpu_capability()
+    asked = ["fp32", "bf16", "fp16"]
+    args = bench.build_parser().parse_args(["--precisions", ",".join(asked)])
+    keep, skipped = bench.native_plan(args, cap.native)
+    assert keep == [p for p in asked if p in cap.native] and "fp32" in keep
+    assert skipped == [p for p in asked if p not in cap.native] and "fp16" in skipped
+    assert bench.main(["--precisions", "fp16,fp32", "--sizes", "16", "--batches", "1", "--variants", "optimised",
+                       "--rounds", "1", "--threads", "1", "--json"]) == 0
+    out = capsys.readouterr().out
+    res = json.loads(out.strip().splitlines()[-1])
+    assert res["skipped_precisions"] == {"fp16": cap.why_not["fp16"]}
+    assert "skipped fp16: " in out
+    assert "matmul_fp16_gflops" not in res and res["matmul_fp32_gflops"] > 0
+    assert [r["precision"] for r in res["results"]] == ["fp32"]

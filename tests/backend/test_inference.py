@@ -4,7 +4,8 @@ import torch
 import torch.nn.functional as F
 
 from surfacenet_addon.inference import FusedSurfaceNet, _FoldedConv, mkldnn_fusion_available, optimise
-from surfacenet_addon.runtime import Runtime
+from surfacenet_addon.errors import InputError
+from surfacenet_addon.runtime import Runtime, choose_runtime, cpu_capability
 from surfacenet_addon.surfacenet import SurfaceNet, SurfaceNetConfig, _bn_conv
 
 needs_fusion = pytest.mark.skipif(not mkldnn_fusion_available(), reason="torch build without oneDNN fused convolutions")
@@ -79,7 +80,15 @@ def test_constant_map_is_exact_and_differs_from_the_interior_only_at_the_border(
 
 
 @needs_fusion
-def test_bf16_within_bf16_tolerance_of_the_plain_model():
+def test_bf16_within_bf16_tolerance_of_the_plain_model_where_the_cpu_runs_it():
+    """On a CPU with native bf16 (AMX, AVX512-BF16) the fused bf16 form is as close to the
+    float64 model as autocast is. Elsewhere (AVX2) oneDNN's bf16 conv3d does not run at all,
+    and the product must never try: the runtime refuses bf16 with the reason and picks fp32."""
+    if "bf16" not in cpu_capability().native:
+        with pytest.raises(InputError, match="bf16 does not run natively.*AVX512-BF16"):
+            choose_runtime("cpu", "bf16")
+        assert choose_runtime("cpu").dtype == torch.float32
+        return
     net = _trained_like()
     x = torch.randn(3, 6, 16, 16, 16)
     want = torch.sigmoid(_reference(net, x))
@@ -112,7 +121,8 @@ def test_optimise_leaves_the_model_alone_and_ignores_autocast():
     net = _trained_like()
     net.train()
     before = {k: v.clone() for k, v in net.state_dict().items()}
-    rt = Runtime(torch.device("cpu"), torch.bfloat16 if mkldnn_fusion_available() else torch.float32, channels_last=True)
+    # The precision the product picks on this CPU (bf16 where native, else fp32).
+    rt = Runtime(torch.device("cpu"), choose_runtime("cpu").dtype, channels_last=True)
     fast = optimise(net, rt)
     x = torch.randn(2, 6, 16, 16, 16)
     with torch.inference_mode(), rt.autocast():
