@@ -92,7 +92,7 @@ def scene_fingerprint(scene) -> dict:
     objs = {}
     for o in scene.objects:
         objs[o.name] = (o.type, o.data.name if o.data else None, tuple(round(v, 6) for row in o.matrix_world for v in row),
-                        tuple(sorted(o.keys())))
+                        tuple(sorted(_custom_keys(o))))
     return {
         "objects": objs,
         "meshes": len(bpy.data.meshes), "images": len(bpy.data.images), "materials": len(bpy.data.materials),
@@ -100,6 +100,20 @@ def scene_fingerprint(scene) -> dict:
         "render": (scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage),
         "packed": sorted(i.name for i in bpy.data.images if i.packed_file is not None),
     }
+
+
+def evaluated_point_count(obj) -> int:
+    """Points in obj's evaluated point cloud (its Geometry Nodes output). Read through the
+    depsgraph's instances: Object.evaluated_geometry() is newer than Blender 4.2."""
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    return sum(len(inst.object.data.points) for inst in depsgraph.object_instances
+               if inst.object.original == obj and inst.object.type == "POINTCLOUD")
+
+
+def _custom_keys(idblock) -> list:
+    """The user's custom properties: Blender 4.2 also lists a registered property (such as
+    the add-on's Object.surfacenet_image) once it has been read, 5.0 does not."""
+    return [k for k in idblock.keys() if k not in idblock.bl_rna.properties]
 
 
 def make_fake_backend(tmp_path, mode: str, **env) -> str:

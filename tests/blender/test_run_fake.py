@@ -9,7 +9,8 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_helpers import make_fake_backend, needs_extraction, needs_ply, process_alive, ring_scene
+from blender_helpers import (evaluated_point_count, make_fake_backend, needs_extraction, needs_ply, process_alive,
+                             ring_scene)
 
 
 def _expected_count(addon, path, **params):
@@ -50,8 +51,7 @@ def test_result_object(fake_result, addon):
     assert ro.get_radius(obj) == pytest.approx(0.025)  # half the 0.05 voxel
     assert bpy.context.view_layer.objects.active == obj
     # the modifier turns the vertices into as many points
-    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-    assert len(ev.evaluated_geometry().pointcloud.points) == n
+    assert evaluated_point_count(obj) == n
     assert "torch" not in sys.modules
 
 
