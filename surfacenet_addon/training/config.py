@@ -69,6 +69,12 @@ class TrainConfig:
     """Steps between progress lines."""
     tau: float = 0.7
     """Probability threshold of the validation metrics."""
+    blender_data: str = ""
+    """Folder of Blender/Cycles training scenes (datagen/render_dataset.py); "" = none."""
+    blender_mix: float = 0.0
+    """Fraction of the training cubes drawn from blender_data (each cube of a batch is a
+    Blender cube with this probability; 0 = torch renderer only, 1 = Blender only). The
+    validation cubes stay the renderer's."""
     sample: SampleConfig = field(default_factory=SampleConfig)
     """How cubes and view pairs are drawn."""
 
@@ -90,7 +96,12 @@ class TrainConfig:
         sknown = {f.name for f in fields(SampleConfig)}
         if set(sample) - sknown:
             raise ValueError(f"unknown sample config keys: {sorted(set(sample) - sknown)}")
-        return cls(**d, sample=SampleConfig(**sample))
+        cfg = cls(**d, sample=SampleConfig(**sample))
+        if not 0.0 <= cfg.blender_mix <= 1.0:
+            raise ValueError(f"blender_mix must be in [0, 1], not {cfg.blender_mix}")
+        if cfg.blender_mix > 0 and not cfg.blender_data:
+            raise ValueError("blender_mix > 0 needs blender_data (a folder of datagen/render_dataset.py scenes)")
+        return cfg
 
     @classmethod
     def load(cls, path: str) -> "TrainConfig":

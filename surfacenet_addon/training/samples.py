@@ -82,6 +82,12 @@ class RenderedScene:
     depth_pooled: torch.Tensor
     """(V, H, W) 3×3 max-pooled finite depth (1e6 where nothing near was hit)."""
 
+    def surface_label(self, centers: torch.Tensor, vox: float) -> torch.Tensor:
+        """centers: (s, s, s, 3) float64 voxel centres → (s³,) bool ground-truth surface voxels."""
+        pts = centers.reshape(-1, 3)
+        dist = distance_estimate(self.scene, pts.to(self.scene.device, self.scene.center.dtype), band=2.0 * vox).cpu()
+        return dist < vox / 2
+
 
 def make_scene(seed: int, cfg: SampleConfig, device="cpu") -> RenderedScene:
     """Generate and render scene `seed` (a pure function of seed)."""
@@ -94,13 +100,17 @@ def render_scene(scene: Scene, rig: Rig, seed: int = 0, noise_sigma: float | Non
                  plain_background_p: float = 0.0) -> RenderedScene:
     """Render a given scene from a given rig (lighting and noise drawn from seed)."""
     r = render(scene, rig, seed, noise_sigma, plain_background_p)
-    # max over the finite depths of each 3×3 neighbourhood (no hit anywhere near: 1e6), so
-    # grazing surfaces stay visible but the background never leaks through a silhouette
-    fin = torch.isfinite(r.depth)
-    d = torch.where(fin, r.depth, torch.full_like(r.depth, -1.0))
+    return RenderedScene(scene, rig, r, pooled_depth(r.depth))
+
+
+def pooled_depth(depth: torch.Tensor) -> torch.Tensor:
+    """(V, H, W) z-depth, inf where nothing was hit → the max over the finite depths of each
+    3×3 neighbourhood (no hit anywhere near: 1e6), so grazing surfaces stay visible but the
+    background never leaks through a silhouette."""
+    fin = torch.isfinite(depth)
+    d = torch.where(fin, depth, torch.full_like(depth, -1.0))
     dp = F.max_pool2d(d[:, None], 3, 1, 1)[:, 0]
-    dp = torch.where(dp < 0, torch.full_like(dp, 1e6), dp)
-    return RenderedScene(scene, rig, r, dp)
+    return torch.where(dp < 0, torch.full_like(dp, 1e6), dp)
 
 
 def visibility(rs: RenderedScene, pts: torch.Tensor, tol: torch.Tensor | float) -> torch.Tensor:
@@ -210,9 +220,7 @@ def sample_cube(rs: RenderedScene, cfg: SampleConfig, gen: torch.Generator, trie
         if pairs is None:
             continue
         pts = centers.reshape(-1, 3)
-        dev = rs.scene.device
-        dist = distance_estimate(rs.scene, pts.to(dev, rs.scene.center.dtype), band=2.0 * vox).cpu()
-        label = dist < vox / 2
+        label = rs.surface_label(centers, vox)
         vis = visibility(rs, pts, cfg.vis_tol * vox)  # (V, N)
         pair_seen = (vis[pairs[:, 0]] & vis[pairs[:, 1]]).any(0)
         mask = ~label | pair_seen
