@@ -14,7 +14,9 @@ killed run leaves no half scene behind, and a rerun skips the scenes already the
 - meta.json: family, rig, image size, samples, materials, lights, timings.
 
 OUT/manifest.jsonl gets one line per finished scene. Needs bpy (the wheel in .venv or
-Blender's Python) and the photographs of requirements-datagen.txt.
+Blender's Python) and the photographs of requirements-datagen.txt:
+
+    .venv/bin/python -m pip install --no-deps -r requirements-datagen.txt
 """
 from __future__ import annotations
 
@@ -98,12 +100,13 @@ def generate(out: str, seed: int, start: int, count: int, threads: int = 2, log=
         with open(info + ".tmp", "w") as f:
             json.dump({"format": FORMAT, "seed": seed, "generator": "datagen/render_dataset.py"}, f)
         os.replace(info + ".tmp", info)
-    photos = materials.available_photos()
+    photos = None
     done = []
     for i in range(start, start + count):
         final = os.path.join(out, scene_name(i))
         if os.path.exists(os.path.join(final, "meta.json")):
             continue
+        photos = photos or materials.available_photos()
         tmp = os.path.join(out, f".{scene_name(i)}.tmp{os.getpid()}")
         shutil.rmtree(tmp, ignore_errors=True)
         meta = render_scene(seed, i, tmp, photos, threads)

@@ -136,8 +136,22 @@ def test_depth_silhouettes_match_the_cycles_renders(rendered):
         assert (lit[interior] == hit[interior]).mean() > 0.995, v
 
 
-def test_random_scene_is_a_function_of_seed_and_index():
-    photos = scene_families.materials.available_photos()
+@pytest.fixture(scope="module")
+def photo(tmp_path_factory) -> str:
+    """A small picture standing in for the photographs (the test needs no scikit-image)."""
+    path = str(tmp_path_factory.mktemp("photo") / "stripes.png")
+    img = bpy.data.images.new("stripes", 16, 16)
+    px = np.zeros((16, 16, 4), np.float32)
+    px[:, ::2] = (0.9, 0.6, 0.2, 1.0)
+    px[:, 1::2] = (0.1, 0.2, 0.5, 1.0)
+    img.pixels.foreach_set(px.ravel())
+    img.filepath_raw, img.file_format = path, "PNG"
+    img.save()
+    return path
+
+
+def test_random_scene_is_a_function_of_seed_and_index(photo):
+    photos = [photo]
 
     def build(seed, index):
         bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
