@@ -1,8 +1,10 @@
-"""Add-on preferences: the backend interpreter, the device, the cache folder, and a button
-that checks the backend and says what is missing.
+"""Add-on preferences: Install Backend (operators/install_backend.py), the backend
+interpreter, the device, the cache folder, and a button that checks the backend and says
+what is missing.
 
 Blender's Python never runs the network: the backend is a separate Python with torch,
-numpy and OpenCV, started as `BACKEND -m surfacenet_addon.worker JOB_DIR`.
+numpy and OpenCV, started as `BACKEND -m surfacenet_addon.worker JOB_DIR`. Install Backend
+makes one in the extension's user folder; any other Python with those packages will do.
 """
 from __future__ import annotations
 
@@ -13,7 +15,8 @@ from dataclasses import dataclass
 import bpy
 from bpy.props import EnumProperty, StringProperty
 
-from . import worker_run
+from ..surfacenet_addon import backend_install
+from . import install_backend, worker_run
 
 #: The extension's package (bl_ext.<repo>.surfacenet), which names its preferences.
 ADDON_PACKAGE = __package__.rpartition(".")[0]
@@ -21,6 +24,8 @@ ADDON_PACKAGE = __package__.rpartition(".")[0]
 DEVICES = [("auto", "Auto", "CUDA when the backend has it, else the CPU"),
            ("cpu", "CPU", "Run the network on the CPU (bf16 where the CPU supports it)"),
            ("cuda", "CUDA", "Run the network on the first CUDA GPU")]
+BUILDS = [("cpu", "CPU", "PyTorch's CPU build (about 200 MB to download)"),
+          ("cuda", "CUDA (NVIDIA)", "PyTorch's CUDA build for NVIDIA GPUs (about 3 GB to download)")]
 
 
 @dataclass
@@ -38,6 +43,23 @@ class BackendConfig:
 
     def resolved_cache_dir(self) -> str:
         return self.cache_dir or default_cache_dir()
+
+
+def extension_user_dir() -> str:
+    """The extension's own user folder (…/extensions/.user/<repo>/surfacenet), created if
+    needed; a temp folder when the add-on is not loaded as an extension."""
+    try:
+        return bpy.utils.extension_path_user(ADDON_PACKAGE, create=True)
+    except (ValueError, RuntimeError, TypeError, KeyError, AttributeError):
+        path = os.path.join(tempfile.gettempdir(), "surfacenet_user")
+        os.makedirs(path, exist_ok=True)
+        return path
+
+
+def installed_backend_python() -> str:
+    """The interpreter Install Backend made in the extension's user folder, or ''."""
+    env = os.path.join(extension_user_dir(), backend_install.ENV_DIR_NAME)
+    return backend_install.env_python(env) if backend_install.is_complete(env) else ""
 
 
 def default_cache_dir() -> str:
@@ -62,7 +84,8 @@ def backend_config(context=None) -> BackendConfig:
     prefs = get_preferences(context)
     if prefs is None:
         return BackendConfig(python=worker_run.default_backend_python())
-    python = bpy.path.abspath(prefs.backend_python) if prefs.backend_python else worker_run.default_backend_python()
+    python = bpy.path.abspath(prefs.backend_python) if prefs.backend_python else (
+        installed_backend_python() or worker_run.default_backend_python())
     return BackendConfig(
         python=python,
         device=prefs.device,
@@ -79,6 +102,11 @@ class SURFACENET_OT_check_backend(bpy.types.Operator):
 
     def execute(self, context):
         cfg = backend_config(context)
+        unfinished = backend_install.unfinished_install(cfg.python) if cfg.python else None
+        if unfinished:
+            context.window_manager.surfacenet.backend_report = unfinished
+            self.report({"ERROR"}, unfinished)
+            return {"CANCELLED"}
         info = worker_run.check_backend(cfg.python)
         text = info["message"] + (f". {info['fix']}" if info.get("fix") else "")
         context.window_manager.surfacenet.backend_report = text
@@ -97,8 +125,11 @@ class SurfaceNetPreferences(bpy.types.AddonPreferences):
 
     backend_python: StringProperty(
         name="Backend Python", subtype="FILE_PATH",
-        description="A Python interpreter with torch, numpy and opencv (empty: the add-on's .venv-backend)",
+        description="A Python interpreter with torch, numpy and opencv (Install Backend fills it in; empty: "
+                    "the installed backend, else the add-on's .venv-backend)",
     )
+    backend_build: EnumProperty(name="PyTorch Build", items=BUILDS, default="cpu",
+                                description="Which PyTorch Install Backend downloads")
     device: EnumProperty(name="Device", items=DEVICES, default="auto")
     cache_dir: StringProperty(
         name="Cache Folder", subtype="DIR_PATH",
@@ -111,9 +142,10 @@ class SurfaceNetPreferences(bpy.types.AddonPreferences):
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
+        _draw_install(layout, self)
         layout.prop(self, "backend_python")
         if not self.backend_python:
-            default = worker_run.default_backend_python()
+            default = installed_backend_python() or worker_run.default_backend_python()
             layout.label(text=f"Using: {default}" if default else "Not set: point it at a Python with torch",
                          icon="INFO" if default else "ERROR")
         layout.prop(self, "device")
@@ -130,10 +162,31 @@ class SurfaceNetPreferences(bpy.types.AddonPreferences):
                 box.label(text=line)
 
 
+def _draw_install(layout, prefs) -> None:
+    """Install Backend with its progress and Cancel while it runs; the build choice when an
+    NVIDIA GPU is there; a note when Blender may not go online."""
+    col = layout.column()
+    inst = install_backend.current_install()
+    if inst is not None:
+        row = col.row()
+        row.progress(factor=inst.fraction, text=f"{inst.fraction * 100:.0f}% {inst.status_text()}")
+        row.operator(install_backend.SURFACENET_OT_install_backend_cancel.bl_idname, text="Cancel", icon="CANCEL")
+        return
+    if backend_install.nvidia_gpus():
+        col.prop(prefs, "backend_build")
+    row = col.row()
+    installed = bool(installed_backend_python())
+    row.operator(install_backend.SURFACENET_OT_install_backend.bl_idname, icon="IMPORT",
+                 text="Reinstall Backend" if installed else "Install Backend")
+    if not bpy.app.online_access:
+        col.label(text="Online access is off (Preferences > System > Network): Install Backend needs it",
+                  icon="INFO")
+
+
 def _wrap(text: str, width: int) -> list[str]:
     import textwrap
 
     return textwrap.wrap(text, width) or [""]
 
 
-classes = (SURFACENET_OT_check_backend, SurfaceNetPreferences)
+classes = (SURFACENET_OT_check_backend, *install_backend.classes, SurfaceNetPreferences)

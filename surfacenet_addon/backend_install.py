@@ -375,7 +375,10 @@ class _Step:
 
 class BackendInstall:
     """One install of the backend environment into target (a folder that does not have to
-    exist). start(), then poll() from a timer (or wait()); cancel() stops it."""
+    exist). start(), then poll() from a timer (or wait()); cancel() stops it.
+
+    python: the interpreter that creates the venv (default: base_python()); index_url: the
+    extra index for torch ('default': torch_index_url(variant), None: none)."""
 
     def __init__(self, target: str, variant: str = "cpu", requirements=RUNTIME_REQUIREMENTS,
                  python: str | None = None, index_url: str | None = "default"):

@@ -6,7 +6,8 @@ import bpy
 
 from blender_helpers import ADDON
 
-OPERATORS = ("reconstruct", "cancel", "refresh", "export_ply", "import_dataset", "check_backend")
+OPERATORS = ("reconstruct", "cancel", "refresh", "export_ply", "import_dataset", "check_backend", "install_backend",
+             "install_backend_cancel")
 PANELS = ("SURFACENET_PT_main", "SURFACENET_PT_settings", "SURFACENET_PT_result", "SURFACENET_PT_camera")
 
 
