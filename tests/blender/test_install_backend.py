@@ -209,6 +209,10 @@ def test_preferences_offer_install_and_the_manifest_says_why(addon, prefs):
     import tomllib
 
     assert ("operator", "surfacenet.install_backend") in _draw_preferences(prefs)
+    # without a folder given, the environment goes to the extension's own user folder
+    user = addon.operators.preferences.extension_user_dir()
+    assert user == bpy.utils.extension_path_user(ADDON) and os.path.isdir(user)
+    assert user.endswith(os.path.join("extensions", ".user", ADDON.split(".")[1], "surfacenet"))
     with open(os.path.join(ROOT, "blender_manifest.toml"), "rb") as f:
         permissions = tomllib.load(f)["permissions"]
     assert "Install Backend" in permissions["network"] and "PyTorch" in permissions["network"]
