@@ -49,6 +49,7 @@ SMOKE42 := tests/blender/test_register.py tests/blender/test_panels.py tests/ble
 	tests/blender/test_install_backend.py::test_offline_installs_nothing \
 	tests/blender/test_install_backend.py::test_preferences_offer_install_and_the_manifest_says_why \
 	tests/blender/test_install_backend.py::test_cancel_leaves_nothing \
+	tests/blender/test_install_backend.py::test_blender_ending_the_operator_stops_the_install \
 	tests/blender/test_install_backend.py::test_check_backend_refuses_an_unfinished_install
 .PHONY: test-blender42
 

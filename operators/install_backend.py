@@ -31,6 +31,15 @@ def current_install():
     return inst if inst is not None and not inst.finished else None
 
 
+def _main_window(context):
+    """A window that is not the preferences (closing the preferences, where the button is,
+    would end an operator that runs there, and the install with it)."""
+    for window in getattr(context.window_manager, "windows", []):
+        if window.screen is not None and not window.screen.is_temporary:
+            return window
+    return context.window
+
+
 def _redraw(context) -> None:
     for window in getattr(context.window_manager, "windows", []):
         for area in window.screen.areas:
@@ -139,8 +148,14 @@ class SURFACENET_OT_install_backend(bpy.types.Operator):
         if self.inst.finished:  # failed at once (no folder, no Python)
             return self._finish(context, self.inst)
         wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.modal_handler_add(self)
+        window = _main_window(context)
+        if window is context.window:
+            self._timer = wm.event_timer_add(0.25, window=window)
+            wm.modal_handler_add(self)
+        else:
+            with context.temp_override(window=window):
+                self._timer = wm.event_timer_add(0.25, window=window)
+                wm.modal_handler_add(self)
         self._tick(context)
         return {"RUNNING_MODAL"}
 
@@ -171,8 +186,10 @@ class SURFACENET_OT_install_backend(bpy.types.Operator):
     def cancel(self, context):
         """Blender ends the operator (quitting, a file loaded): stop the install now."""
         inst = getattr(self, "inst", None)
-        if inst is not None:
+        if inst is not None and not inst.finished:
             inst.kill_now()
+            context.window_manager.surfacenet.backend_report = (
+                "Backend install stopped (Blender closed the window or loaded a file); nothing was kept")
         _current["install"] = None
         self._cleanup(context)
 

@@ -243,3 +243,17 @@ def test_check_backend_refuses_an_unfinished_install(addon, prefs, tmp_path):
     prefs.backend_python = os.path.join(partial, "bin", "python")
     with pytest.raises(RuntimeError, match="did not finish: press Install Backend again"):
         bpy.ops.surfacenet.check_backend()
+
+
+def test_blender_ending_the_operator_stops_the_install(addon, prefs, online, local_torch, tmp_path):
+    """Blender ends a modal operator with cancel() (quitting, a file loaded): the step's
+    process ends at once and nothing is kept."""
+    op, ctx, _ = _modal_operator(addon, str(tmp_path))
+    assert op.invoke(ctx, None) == {"RUNNING_MODAL"}
+    inst = addon.operators.install_backend.current_install()
+    pid = inst.proc.pid
+    op.cancel(ctx)
+    assert not process_alive(pid) and inst.status == "cancelled"
+    assert os.listdir(tmp_path) == ["backend-install.log"]
+    assert addon.operators.install_backend.current_install() is None
+    assert "nothing was kept" in bpy.context.window_manager.surfacenet.backend_report
