@@ -522,6 +522,9 @@ class BackendInstall:
     def _step_error(self, name: str, rc: int) -> str:
         last = self._tail[-1] if self._tail else f"exit code {rc}"
         if name == "venv":
+            if any("ensurepip" in ln for ln in self._tail):  # Linux distributions split venv/ensurepip off
+                return (f"Cannot create a Python environment with {self.base}: it has no ensurepip (on Debian or "
+                        "Ubuntu install python3-venv), or set a Python with torch as the Backend Python")
             return f"Cannot create a Python environment with {self.base}: {last}"
         if name == "pip_version":
             return f"The new environment has no working pip: {last}"

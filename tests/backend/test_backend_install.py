@@ -232,6 +232,12 @@ def test_failures_say_what_failed(tmp_path):
     assert _wait(inst) == "error"
     assert inst.message.startswith(f"Cannot create a Python environment with {fake}: No module named venv")
     assert bi.LOG_NAME in inst.message and sorted(os.listdir(tmp_path / "b")) == [bi.LOG_NAME]
+    # a distribution's Python whose venv lacks ensurepip (Debian's python3-venv split)
+    fake.write_text("#!/bin/sh\necho 'The virtual environment was not created successfully because ensurepip is "
+                    "not available.'\necho 'Failing command: /x/bin/python3'\nexit 1\n")
+    inst = bi.BackendInstall(str(tmp_path / "c" / "backend"), python=str(fake), index_url=None)
+    inst.start()
+    assert _wait(inst) == "error" and "has no ensurepip (on Debian or Ubuntu install python3-venv)" in inst.message
 
 
 def test_nvidia_gpus_is_a_list():
