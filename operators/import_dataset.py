@@ -2,8 +2,8 @@
 images (named after the images), plus a Volume cube, so a user can start from a dataset.
 
 Formats: Middlebury `*_par.txt`, DTU scan folders, NeRF `transforms_*.json`, Strecha
-`.camera` folders (the backend's readers in surfacenet_addon.datasets, which import no cv2
-here) and COLMAP text models (colmap_text.py). The inverse of scene_reader's formulas puts
+`.camera` folders and COLMAP text or binary models (the backend's readers in
+surfacenet_addon.datasets, which import no cv2 here). The inverse of scene_reader's formulas puts
 K into lens, sensor, shift and pixel aspect (sensor fit HORIZONTAL, so W sets the scale).
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ from bpy_extras.io_utils import ImportHelper
 from mathutils import Matrix
 
 from ..surfacenet_addon.errors import InputError, SurfaceNetError
-from . import colmap_text, scene_reader
+from . import scene_reader
 
 FORMATS = [
     ("AUTO", "Auto", "Guess the format from the file or folder"),
@@ -26,7 +26,7 @@ FORMATS = [
     ("dtu", "DTU", "A DTU scan folder (Calibration/cal18/pos_*.txt and images)"),
     ("nerf", "NeRF", "A transforms_*.json (Blender-convention poses)"),
     ("strecha", "Strecha", "A folder with images and their .camera files"),
-    ("colmap", "COLMAP", "A COLMAP text model (cameras.txt, images.txt)"),
+    ("colmap", "COLMAP", "A COLMAP model, text (cameras.txt, images.txt) or binary (cameras.bin, images.bin)"),
 ]
 SENSOR_WIDTH = 36.0
 _FLIP = np.diag([1.0, -1.0, -1.0])
@@ -40,10 +40,6 @@ def read_dataset(path: str, fmt: str = "AUTO"):
     from ..surfacenet_addon import datasets
 
     path = os.path.normpath(path)
-    if fmt == "colmap" or (fmt == "AUTO" and colmap_text.detect(path)):
-        cams, bbox, warnings = colmap_text.read(path)
-        model = colmap_text.find_model(path)
-        return cams, bbox, None, os.path.basename(os.path.normpath(os.path.join(model, ".."))), warnings
     reader_fmt = None if fmt == "AUTO" else fmt
     try:
         ds = datasets.load_dataset(path, reader_fmt)
@@ -51,7 +47,7 @@ def read_dataset(path: str, fmt: str = "AUTO"):
         if not os.path.isfile(path):
             raise
         ds = datasets.load_dataset(os.path.dirname(path), reader_fmt)
-    return ds.cameras, ds.bbox, ds.voxel_size_hint, ds.name or "dataset", []
+    return ds.cameras, ds.bbox, ds.voxel_size_hint, ds.name or "dataset", list(ds.warnings)
 
 
 def blender_camera_params(cam, W: int, H: int) -> dict:

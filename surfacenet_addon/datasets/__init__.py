@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import importlib
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +33,8 @@ class Dataset:
     """A suggested voxel edge in world units, when one is known for the format."""
     name: str = ""
     """Short name of the scene (usually its folder's name)."""
+    warnings: list[str] = field(default_factory=list)
+    """What the reader read but could not honour (e.g. lens distortion it ignores)."""
 
     def __post_init__(self):
         if self.bbox is not None:
@@ -46,6 +48,7 @@ READERS: dict[str, str] = {
     "dtu": "dtu",
     "nerf": "nerf",
     "strecha": "strecha",
+    "colmap": "colmap",
     "json": "job_json",
 }
 
