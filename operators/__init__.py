@@ -11,6 +11,7 @@ classes = (
     *export.classes,
     *evaluate.classes,
     *import_dataset.classes,
+    *live.classes,
 )
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)

@@ -96,6 +96,10 @@ def _upd(self, context):
     live.on_param_update(self, context)
 
 
+def _upd_mesh(self, context):
+    live.on_mesh_toggle(self, context)
+
+
 class SurfaceNetResultSettings(bpy.types.PropertyGroup):
     """One result's post-processing parameters (object.surfacenet); changing one re-extracts."""
 
@@ -105,6 +109,15 @@ class SurfaceNetResultSettings(bpy.types.PropertyGroup):
     beta: FloatProperty(update=_upd, **_BETA)
     nv: IntProperty(update=_upd, **_NV)
     subvoxel: BoolProperty(update=_upd, **_SUBVOXEL)
+    use_mesh: BoolProperty(
+        name="Mesh", update=_upd_mesh, default=False,
+        description="Also show the surface as a mesh, a second object beside the points: the iso-surface of the "
+                    "fused probability at τ around the points, with the photos' colours",
+    )
+    mesh_object: PointerProperty(name="Mesh Object", type=bpy.types.Object)
+    mesh_status: StringProperty(name="Mesh Status", default="")
+    mesh_stale: BoolProperty(default=False, description="The mesh is older than the parameters (Update Mesh)")
+    mesh_seconds: FloatProperty(default=0.0, description="How long the last mesh took to build")
     max_nv: IntProperty(name="Pairs in Cache", default=0, min=0)
     point_count: IntProperty(name="Points", default=0, min=0)
     status: StringProperty(name="Status", default="")

@@ -3,6 +3,8 @@ shown as points by a Geometry Nodes "Mesh to Points" modifier.
 
 The object keeps the path of its result cache in the custom property `surfacenet_cache`
 (and its job folder in `surfacenet_job`), so the live sliders can re-extract its points.
+With the Mesh option a second object beside it holds the surface mesh (surface_mesh.py) as
+triangles with the same "Col" vertex colours; `obj.surfacenet.mesh_object` points to it.
 """
 from __future__ import annotations
 
@@ -12,6 +14,8 @@ import numpy as np
 #: Custom properties on a result object.
 CACHE_KEY = "surfacenet_cache"
 JOB_KEY = "surfacenet_job"
+#: On a result's mesh object (the Mesh option): the name of the point object it belongs to.
+MESH_OF_KEY = "surfacenet_mesh_of"
 #: Name of the colour attribute (POINT domain, byte colour, sRGB).
 COLOR_ATTRIBUTE = "Col"
 NODE_GROUP_NAME = "SurfaceNet Points"
@@ -68,6 +72,79 @@ def get_points(mesh) -> tuple[np.ndarray, np.ndarray]:
     attr.data.foreach_get("color_srgb", rgba)
     cols = np.clip(np.round(rgba.reshape(-1, 4)[:, :3] * 255.0), 0, 255).astype(np.uint8)
     return co.reshape(-1, 3).astype(np.float64), cols
+
+
+def set_mesh(mesh, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) -> None:
+    """Replace the mesh's geometry with triangles: vertices (V, 3), faces (F, 3) int, vertex
+    colours (V, 3) uint8 as the "Col" attribute."""
+    verts = np.ascontiguousarray(vertices, dtype=np.float32).reshape(-1, 3)
+    tris = np.ascontiguousarray(faces, dtype=np.int32).reshape(-1, 3)
+    colors = np.asarray(colors, dtype=np.uint8).reshape(-1, 3)
+    if len(verts) != len(colors):
+        raise ValueError(f"{len(verts)} vertices but {len(colors)} colours")
+    mesh.clear_geometry()
+    n, f = len(verts), len(tris)
+    mesh.vertices.add(n)
+    mesh.vertices.foreach_set("co", verts.ravel())
+    mesh.loops.add(3 * f)
+    mesh.loops.foreach_set("vertex_index", tris.ravel())
+    mesh.polygons.add(f)
+    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * f, 3, dtype=np.int32))
+    mesh.polygons.foreach_set("loop_total", np.full(f, 3, dtype=np.int32))
+    mesh.update(calc_edges=True)
+    attr = mesh.color_attributes.get(COLOR_ATTRIBUTE)
+    if attr is None:
+        attr = mesh.color_attributes.new(COLOR_ATTRIBUTE, "BYTE_COLOR", "POINT")
+    rgba = np.ones((n, 4), dtype=np.float32)
+    rgba[:, :3] = colors / np.float32(255.0)
+    attr.data.foreach_set("color_srgb", rgba.ravel())
+    mesh.color_attributes.active_color = attr
+    mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index
+    mesh.update()
+
+
+def mesh_object_of(obj):
+    """The mesh object beside a result's points (Mesh option), or None."""
+    mobj = obj.surfacenet.mesh_object if is_result(obj) else None
+    return mobj if mobj is not None and mobj.name in bpy.data.objects else None
+
+
+def ensure_mesh_object(obj):
+    """The result's mesh object, made beside the points (same collections and transform) when
+    it has none; it shows the photo colours with the points' material."""
+    mobj = mesh_object_of(obj)
+    if mobj is not None:
+        return mobj
+    name = unique_object_name(f"{obj.name} Mesh")
+    mobj = bpy.data.objects.new(name, bpy.data.meshes.new(name))
+    mobj[MESH_OF_KEY] = obj.name
+    for coll in obj.users_collection:
+        coll.objects.link(mobj)
+    mobj.matrix_world = obj.matrix_world.copy()
+    mobj.data.materials.append(points_material())
+    obj.surfacenet.mesh_object = mobj
+    return mobj
+
+
+def remove_mesh_object(obj) -> None:
+    """Delete a result's mesh object (and its mesh, when nothing else uses it)."""
+    mobj = mesh_object_of(obj)
+    obj.surfacenet.mesh_object = None
+    if mobj is not None:
+        mesh = mobj.data
+        bpy.data.objects.remove(mobj)
+        if mesh is not None and mesh.users == 0:
+            bpy.data.meshes.remove(mesh)
+
+
+def get_mesh(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """The triangles of a mesh object's data: vertices (V, 3) float64, faces (F, 3) int64."""
+    n, f = len(mesh.vertices), len(mesh.polygons)
+    co = np.empty(n * 3, dtype=np.float32)
+    mesh.vertices.foreach_get("co", co)
+    loops = np.empty(len(mesh.loops), dtype=np.int32)
+    mesh.loops.foreach_get("vertex_index", loops)
+    return co.reshape(-1, 3).astype(np.float64), loops.reshape(f, 3).astype(np.int64)
 
 
 def points_material(name: str = MATERIAL_NAME, attribute: str = COLOR_ATTRIBUTE):
@@ -182,6 +259,7 @@ def remove_results(scene) -> list[str]:
     """Delete the scene's earlier SurfaceNet objects (and meshes nothing else uses)."""
     names = []
     for obj in result_objects(scene):
+        remove_mesh_object(obj)
         mesh = obj.data
         names.append(obj.name)
         bpy.data.objects.remove(obj)

@@ -2,6 +2,8 @@
 Reconstruct / Cancel with progress, the live parameters of the selected result, export."""
 from __future__ import annotations
 
+import os
+
 import bpy
 
 from ..operators import estimate as est
@@ -169,6 +171,9 @@ class SURFACENET_PT_result(_SidebarPanel, bpy.types.Panel):
         s = obj.surfacenet
         layout.label(text=obj.name, icon="OUTLINER_OB_POINTCLOUD")
         _draw_params(layout, s)
+        cache = str(obj.get(result_object.CACHE_KEY, ""))
+        if cache and not os.path.isfile(bpy.path.abspath(cache)):  # e.g. a /tmp cache after a reboot
+            layout.label(text="Result cache gone: reconstruct again to tweak", icon="ERROR")
         if s.max_nv and s.nv > s.max_nv:
             layout.label(text=f"N_v is at most {s.max_nv} here", icon="ERROR")
         mod = result_object.points_modifier(obj)
@@ -180,6 +185,13 @@ class SURFACENET_PT_result(_SidebarPanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("surfacenet.refresh", icon="FILE_REFRESH")
         row.operator("surfacenet.export_ply", icon="EXPORT")
+        layout.prop(s, "use_mesh")
+        if s.use_mesh:
+            row = layout.row()
+            row.alert = s.mesh_stale
+            row.operator("surfacenet.update_mesh", icon="MESH_DATA")
+            if s.mesh_status:
+                layout.label(text=s.mesh_status, icon="ERROR" if s.mesh_stale else "INFO")
 
 
 class SURFACENET_PT_evaluate(_SidebarPanel, bpy.types.Panel):
