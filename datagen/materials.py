@@ -15,9 +15,11 @@ import bpy
 import numpy as np
 
 #: Photographs of skimage/data used as textures: colour photos and grey ones (tinted).
-PHOTOS = ("brick.png", "grass.png", "gravel.png", "coffee.png", "chelsea.png", "astronaut.png",
-          "rocket.jpg", "motorcycle_left.png", "ihc.png", "retina.jpg", "hubble_deep_field.jpg",
-          "camera.png", "coins.png", "moon.png", "page.png", "text.png", "color.png")
+#: brick, coffee, chelsea and rocket are left to the validation suite (benchmarks/), so its
+#: photo textures are never seen in training.
+PHOTOS = ("grass.png", "gravel.png", "astronaut.png", "motorcycle_left.png", "ihc.png", "retina.jpg",
+          "hubble_deep_field.jpg", "camera.png", "coins.png", "moon.png", "page.png", "text.png",
+          "color.png", "cell.png")
 
 KINDS = ("procedural", "photo", "low_texture", "glossy", "dark")
 #: How often each kind is drawn.

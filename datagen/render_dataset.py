@@ -109,7 +109,12 @@ def generate(out: str, seed: int, start: int, count: int, threads: int = 2, log=
         photos = photos or materials.available_photos()
         tmp = os.path.join(out, f".{scene_name(i)}.tmp{os.getpid()}")
         shutil.rmtree(tmp, ignore_errors=True)
-        meta = render_scene(seed, i, tmp, photos, threads)
+        try:
+            meta = render_scene(seed, i, tmp, photos, threads)
+        except Exception as e:  # one bad scene (say, a boolean gone wrong) must not end a long run
+            shutil.rmtree(tmp, ignore_errors=True)
+            log(f"{scene_name(i)}: FAILED ({type(e).__name__}: {e}); skipped")
+            continue
         if os.path.exists(final):  # an unfinished folder of another layout: replace it
             shutil.rmtree(final)
         os.rename(tmp, final)
