@@ -1,0 +1,65 @@
+"""Render the mesh of a result cache (surface_mesh.py) to a PNG with Blender, for the docs.
+
+    .venv/bin/python benchmarks/render_mesh.py result.npz --out picture.png
+        [--tau 0.7 --gamma 0.8 --nv 5] [--direction 1 -1 0.8] [--width 800 --height 600] [--samples 32]
+
+The mesh is built in Blender's Python from the cache (no backend), put in the scene as the
+Mesh option puts it (operators/result_object.set_mesh, the "Col" vertex colours read by the
+points' material) and rendered with Cycles on the CPU from the mesh's centre along
+--direction (default as render_points.py: the thinnest principal axis, turned towards +z).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import bpy
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+import render_points as rp  # noqa: E402
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("cache", help="the result cache (.npz)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--tau", type=float, default=0.7)
+    p.add_argument("--gamma", type=float, default=0.8)
+    p.add_argument("--nv", type=int, default=5)
+    p.add_argument("--direction", nargs=3, type=float)
+    p.add_argument("--width", type=int, default=800)
+    p.add_argument("--height", type=int, default=600)
+    p.add_argument("--samples", type=int, default=32)
+    p.add_argument("--threads", type=int, default=2)
+    a = p.parse_args(argv)
+    t0 = time.perf_counter()
+    job = rp._module("surfacenet_addon.job")
+    cache = rp._module("surfacenet_addon.result_cache").load_cache(a.cache)
+    mesh = rp._module("surfacenet_addon.surface_mesh").surface_mesh(
+        cache, job.Params(tau=a.tau, gamma=a.gamma, nv=min(a.nv, cache.n_pairs)))
+    t_mesh = time.perf_counter() - t0
+    ro = rp._module("operators.result_object")
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    scene = bpy.context.scene
+    rp.setup_render(scene, a.width, a.height, a.samples, a.threads)
+    data = bpy.data.meshes.new("Mesh")
+    ro.set_mesh(data, mesh.vertices, mesh.faces, mesh.colors)
+    data.materials.append(ro.points_material())
+    obj = bpy.data.objects.new("Mesh", data)
+    scene.collection.objects.link(obj)
+    scene.camera = rp.auto_camera(scene, mesh.vertices, a.direction)
+    out = os.path.abspath(a.out)
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    scene.render.filepath = out
+    bpy.ops.render.render(write_still=True)
+    rp.composite_background(out)
+    print(f"{len(mesh):,} triangles (built in {t_mesh:.2f} s), rendered in {time.perf_counter() - t0:.1f} s: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:] if "--" not in sys.argv else sys.argv[sys.argv.index("--") + 1:]))
