@@ -16,9 +16,12 @@ Each scene `OUT/scene_NN/` holds
     job.json            cameras (read by operators/scene_reader, as the add-on reads them),
                         bbox = the objects' bounds with a slab of ground, voxel_size such that
                         the longest side has `grid` voxels, cube_size 32
-    reference.npy       (R, 3) float64 ground truth: points sampled area-weighted on every mesh
-                        surface inside the bbox (`density` points per voxel face area) and kept
-                        only where at least 2 cameras see them (BVHTree ray casts)
+    surface.npy         (S, 3) float64 ground truth: points sampled area-weighted on every mesh
+                        surface inside the bbox (`density` points per voxel face area), seen or
+                        not: accuracy is measured against these
+    reference.npy       (R, 3) those of them at least 2 cameras see (BVHTree ray casts):
+                        completeness is measured against these, as DTU restricts it to the
+                        surface its cameras observe
     scene.json          what was built: seed, objects, rig, voxel footprint in pixels, timings
     scene.blend         the scene, cameras with their renders as background images and a
                         Volume cube, so the add-on or batch_reconstruct.py can run on it
@@ -442,6 +445,99 @@ def _lights(scene, rng) -> dict:
             "world_strength": round(strength, 3)}
 
 
+def render_rig(scene, cam_pos: np.ndarray, targets: np.ndarray, lens: float, img_dir: str, verbose: bool = False,
+               log=None) -> tuple[list, float]:
+    """Add one camera per position (looking at its target, `lens` mm on a 36 mm sensor), render
+    each into img_dir/camNNN.png and show it as the camera's background image. Returns (camera
+    names, render seconds)."""
+    log = log or (lambda m: None)
+    names = []
+    t0 = time.perf_counter()
+    for i in range(len(cam_pos)):
+        name = f"cam{i:03d}"
+        data = bpy.data.cameras.new(name)
+        data.lens = lens
+        data.sensor_width = 36.0
+        data.clip_start = 0.05
+        data.clip_end = 100.0
+        data.display_size = 0.15
+        cam = bpy.data.objects.new(name, data)
+        scene.collection.objects.link(cam)
+        cam.location = tuple(cam_pos[i])
+        look_at(cam, tuple(targets[i]))
+        scene.camera = cam
+        path = os.path.join(img_dir, f"{name}.png")
+        scene.render.filepath = path
+        with _quiet(not verbose):
+            bpy.ops.render.render(write_still=True)
+        img = bpy.data.images.load(path, check_existing=True)
+        img.name = name
+        bg = data.background_images.new()
+        bg.image = img
+        data.show_background_images = True
+        names.append(name)
+        log(f"rendered {name} ({i + 1}/{len(cam_pos)})")
+    return names, time.perf_counter() - t0
+
+
+def write_job_and_truth(out_dir: str, scene, tris: np.ndarray, bbox: np.ndarray, voxel: float, rng,
+                        density: float = 20.0) -> dict:
+    """Write job.json (the scene's cameras as the add-on reads them, image paths relative to
+    out_dir), surface.npy (every surface inside bbox: what accuracy is measured against) and
+    reference.npy (the part of it at least two cameras see: what completeness is measured
+    against, as DTU restricts completeness to its observed region).
+
+    tris: (T, 3, 3) world triangles of everything rendered. Returns {"counts" (views that see
+    each surface sample, up to 2), "reference", "footprint" (a voxel's edge in pixels over
+    sampled reference points and cameras), "seconds"}.
+    """
+    scene_reader, job_mod = addon_modules()
+    cameras = scene_reader.read_cameras(scene, None)
+    for c in cameras:
+        c.image_path = os.path.relpath(c.image_path, out_dir)
+    job = job_mod.Job(cameras=cameras, bbox=bbox, voxel_size=voxel, cube_size=32)
+    job.save(os.path.join(out_dir, "job.json"))
+    for c in cameras:
+        c.image_path = os.path.join(out_dir, c.image_path)
+    t0 = time.perf_counter()
+    bvh = BVHTree.FromPolygons(tris.reshape(-1, 3).tolist(), np.arange(len(tris) * 3).reshape(-1, 3).tolist(),
+                               all_triangles=True)
+    pts, nrm = sample_surface(tris, density / voxel**2, rng, bbox)
+    order = rng.permutation(len(cameras))
+    counts = visible_counts(pts, nrm, cameras, bvh, need=2, eps=0.01 * voxel, order=order)
+    ref = pts[counts >= 2]
+    np.save(os.path.join(out_dir, "reference.npy"), ref)
+    np.save(os.path.join(out_dir, "surface.npy"), pts)
+    fp = []
+    for c in cameras:
+        uv, depth = c.project(ref[:: max(1, len(ref) // 2000)])
+        fp.append(c.K[0, 0] * voxel / depth[depth > 0])
+    return {"counts": counts, "reference": ref, "footprint": np.concatenate(fp),
+            "seconds": time.perf_counter() - t0}
+
+
+def save_blend(out_dir: str, scene, bbox: np.ndarray, voxel: float, camera_name: str, verbose: bool = False) -> None:
+    """Add the Volume cube (bbox) for the add-on and save out_dir/scene.blend."""
+    scene_reader, _ = addon_modules()
+    lo, hi = np.asarray(bbox[:3]), np.asarray(bbox[3:])
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=tuple((lo + hi) / 2))
+    vol = bpy.context.active_object
+    vol.name = scene_reader.DEFAULT_VOLUME_NAME
+    vol.scale = tuple(hi - lo)
+    vol.display_type = "WIRE"
+    vol.hide_render = True
+    scene.camera = bpy.data.objects[camera_name]
+    if hasattr(scene, "surfacenet"):
+        scene.surfacenet.voxel_size = voxel
+    bpy.data.use_autopack = False
+    blend = os.path.join(out_dir, "scene.blend")
+    for old in (blend, blend + "1"):  # no scene.blend1 backup of an earlier build
+        if os.path.exists(old):
+            os.remove(old)
+    with _quiet(not verbose):
+        bpy.ops.wm.save_as_mainfile(filepath=blend, relative_remap=True, compress=True)
+
+
 def scene_rng(seed: int, index: int) -> np.random.Generator:
     """The one random stream scene `index` of `seed` draws everything from, in build order."""
     return np.random.default_rng([int(seed), int(index)])
@@ -525,79 +621,12 @@ def build_scene(out_dir: str, seed: int = 0, index: int = 0, n_cameras: int = 40
     # frame the objects (every vertex inside 95 % of each image); the ground may be cut
     f_px = _focal_to_fit(tris_objects.reshape(-1, 3)[::7], cam_pos, targets, width, height, fill=0.95)
     lens = f_px * 36.0 / width  # sensor width 36 mm, fit AUTO = horizontal for W ≥ H
-    names = []
-    t0 = time.perf_counter()
-    for i in range(n_cameras):
-        name = f"cam{i:03d}"
-        data = bpy.data.cameras.new(name)
-        data.lens = lens
-        data.sensor_width = 36.0
-        data.clip_start = 0.05
-        data.clip_end = 100.0
-        data.display_size = 0.15
-        cam = bpy.data.objects.new(name, data)
-        scene.collection.objects.link(cam)
-        cam.location = tuple(cam_pos[i])
-        look_at(cam, tuple(targets[i]))
-        scene.camera = cam
-        path = os.path.join(img_dir, f"{name}.png")
-        scene.render.filepath = path
-        with _quiet(not verbose):
-            bpy.ops.render.render(write_still=True)
-        img = bpy.data.images.load(path, check_existing=True)
-        img.name = name
-        bg = data.background_images.new()
-        bg.image = img
-        data.show_background_images = True
-        names.append(name)
-        log(f"rendered {name} ({i + 1}/{n_cameras})")
-    render_s = time.perf_counter() - t0
-
-    # cameras as the add-on reads them; image paths relative to the scene folder
-    cameras = scene_reader.read_cameras(scene, None)
-    for c in cameras:
-        c.image_path = os.path.relpath(c.image_path, out_dir)
-    job = job_mod.Job(cameras=cameras, bbox=bbox, voxel_size=voxel, cube_size=32)
-    job.save(os.path.join(out_dir, "job.json"))
-    for c in cameras:
-        c.image_path = os.path.join(out_dir, c.image_path)
-
-    # ground truth: dense samples on every surface in the volume, seen by ≥ 2 cameras
-    t0 = time.perf_counter()
+    names, render_s = render_rig(scene, cam_pos, targets, lens, img_dir, verbose=verbose, log=log)
     tris = np.concatenate([tris_objects, _evaluated_triangles(ground, depsgraph)])
-    bvh = BVHTree.FromPolygons(tris.reshape(-1, 3).tolist(), np.arange(len(tris) * 3).reshape(-1, 3).tolist(),
-                               all_triangles=True)
-    pts, nrm = sample_surface(tris, density / voxel**2, rng, bbox)
-    order = rng.permutation(len(cameras))
-    counts = visible_counts(pts, nrm, cameras, bvh, need=2, eps=0.01 * voxel, order=order)
-    ref = pts[counts >= 2]
-    np.save(os.path.join(out_dir, "reference.npy"), ref)
-    reference_s = time.perf_counter() - t0
-
-    # voxel footprint: a voxel's edge in pixels, over the reference points each camera sees
-    fp = []
-    for c in cameras:
-        uv, depth = c.project(ref[:: max(1, len(ref) // 2000)])
-        fp.append(c.K[0, 0] * voxel / depth[depth > 0])
-    fp = np.concatenate(fp)
-
-    # a Volume cube for the add-on, and the .blend
-    bpy.ops.mesh.primitive_cube_add(size=1.0, location=tuple((lo + hi) / 2))
-    vol = bpy.context.active_object
-    vol.name = scene_reader.DEFAULT_VOLUME_NAME
-    vol.scale = tuple(hi - lo)
-    vol.display_type = "WIRE"
-    vol.hide_render = True
-    scene.camera = bpy.data.objects[names[0]]
-    if hasattr(scene, "surfacenet"):
-        scene.surfacenet.voxel_size = voxel
-    bpy.data.use_autopack = False
-    blend = os.path.join(out_dir, "scene.blend")
-    for old in (blend, blend + "1"):  # no scene.blend1 backup of an earlier build
-        if os.path.exists(old):
-            os.remove(old)
-    with _quiet(not verbose):
-        bpy.ops.wm.save_as_mainfile(filepath=blend, relative_remap=True, compress=True)
+    truth = write_job_and_truth(out_dir, scene, tris, bbox, voxel, rng, density)
+    save_blend(out_dir, scene, bbox, voxel, names[0], verbose=verbose)
+    counts, ref, fp = truth["counts"], truth["reference"], truth["footprint"]
+    reference_s = truth["seconds"]
 
     info = {
         "seed": int(seed), "index": int(index), "rig": rig, "cameras": n_cameras, "width": width, "height": height,
@@ -607,7 +636,7 @@ def build_scene(out_dir: str, seed: int = 0, index: int = 0, n_cameras: int = 40
         "voxel_footprint_px": {"min": round(float(fp.min()), 3), "median": round(float(np.median(fp)), 3),
                                "max": round(float(fp.max()), 3)},
         "objects": info_objects, "ground": {"material": ginfo}, "lights": info_lights,
-        "reference": {"points": int(len(ref)), "sampled": int(len(pts)), "density_per_voxel_face": density,
+        "reference": {"points": int(len(ref)), "sampled": int(len(counts)), "density_per_voxel_face": density,
                       "seen_by_one": int((counts == 1).sum()), "seen_by_none": int((counts == 0).sum())},
         "seconds": {"render": round(render_s, 2), "reference": round(reference_s, 2),
                     "total": round(time.perf_counter() - t_build, 2)},

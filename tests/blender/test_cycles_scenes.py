@@ -35,7 +35,8 @@ def tiny(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("cycles") / "scene")
     info = CS.build_scene(out, seed=7, index=1, **TINY)
     _, job_mod = CS.addon_modules()
-    return {"dir": out, "info": info, "job": job_mod.load_job(out), "ref": np.load(os.path.join(out, "reference.npy"))}
+    return {"dir": out, "info": info, "job": job_mod.load_job(out), "ref": np.load(os.path.join(out, "reference.npy")),
+            "surface": np.load(os.path.join(out, "surface.npy"))}
 
 
 def _scene_bvh():
@@ -49,7 +50,7 @@ def _scene_bvh():
 
 def test_scene_folder_is_complete(tiny):
     d, info, job = tiny["dir"], tiny["info"], tiny["job"]
-    for f in ("job.json", "reference.npy", "scene.json", "scene.blend"):
+    for f in ("job.json", "reference.npy", "surface.npy", "scene.json", "scene.blend"):
         assert os.path.isfile(os.path.join(d, f)), f
     assert len(job.cameras) == 6
     for cam in job.cameras:
@@ -99,6 +100,18 @@ def test_reference_points_lie_on_the_meshes_inside_the_volume(tiny):
         tris = CS.scene_triangles([o for o in bpy.context.scene.objects if o.type == "MESH" and not o.hide_render], dg)
         assert all(_on_a_triangle(ref[i], tris) for i in far)
     assert np.all(ref > job.bbox[:3]) and np.all(ref < job.bbox[3:])
+
+
+def test_surface_holds_the_seen_reference_and_what_no_view_sees(tiny):
+    """surface.npy (accuracy's reference) is every sample inside the volume; reference.npy
+    (completeness') the ones two views see, so a subset of it, and the ground under the
+    objects makes some samples unseen."""
+    ref, surf, job, info = tiny["ref"], tiny["surface"], tiny["job"], tiny["info"]
+    assert np.all(surf > job.bbox[:3]) and np.all(surf < job.bbox[3:])
+    assert len(surf) == info["reference"]["sampled"] > len(ref)
+    assert info["reference"]["seen_by_none"] > 0
+    seen = {tuple(p) for p in ref.tolist()}
+    assert seen <= {tuple(p) for p in surf.tolist()}
 
 
 def test_reference_points_are_seen_by_two_cameras(tiny):
