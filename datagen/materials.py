@@ -3,8 +3,8 @@ photographs as box-projected image textures, and the hard cases of multi-view st
 uniform, glossy and dark surfaces). Needs only bpy and numpy.
 
 The photographs are the ones the scikit-image wheel ships in skimage/data
-(requirements-datagen.txt installs it without its dependencies; nothing here imports it, the
-files are only located). They are never the evaluation images of ../shared/data.
+(requirements-blender.txt installs it in .venv; nothing here imports it, the files are only
+located). They are never the evaluation images of ../shared/data.
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def photo_dir() -> str:
     """skimage/data of the installed scikit-image wheel (located, not imported)."""
     spec = importlib.util.find_spec("skimage")
     if spec is None or not spec.submodule_search_locations:
-        raise RuntimeError("scikit-image is not installed: pip install --no-deps -r requirements-datagen.txt")
+        raise RuntimeError("scikit-image is not installed (requirements-blender.txt): its photographs are the textures")
     return os.path.join(list(spec.submodule_search_locations)[0], "data")
 
 

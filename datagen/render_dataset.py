@@ -14,9 +14,7 @@ killed run leaves no half scene behind, and a rerun skips the scenes already the
 - meta.json: family, rig, image size, samples, materials, lights, timings.
 
 OUT/manifest.jsonl gets one line per finished scene. Needs bpy (the wheel in .venv or
-Blender's Python) and the photographs of requirements-datagen.txt:
-
-    .venv/bin/python -m pip install --no-deps -r requirements-datagen.txt
+Blender's Python) and scikit-image's photographs (requirements-blender.txt).
 """
 from __future__ import annotations
 
