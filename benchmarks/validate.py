@@ -12,10 +12,11 @@ json`), at τ = 0.7, γ = 0.8, N_v = 5, s = 32 with
 and on request (--methods) the trained weights with other view-pair settings (issue 4):
     trained-mean        learned pairs, plain mean instead of the learned fusion weights,
     trained-geometric   the geometric pair rule, plain mean, no early rejection,
-evaluates each PLY against reference.npy the way DTU does (surfacenet_addon.evaluation: both
-clouds thinned to half a voxel, outliers over 50 voxels left out) plus an F-score at one
-voxel, prints one table and writes OUT/summary.json (and OUT/table.txt). The two baselines
-also get a row (marked *) at their best τ × γ per scene, re-thresholded from their own result
+evaluates each PLY the way DTU does (surfacenet_addon.evaluation: both clouds thinned to half
+a voxel, outliers over 50 voxels left out; accuracy and precision against the whole surface,
+surface.npy, completeness and recall against the part two views see, reference.npy; scenes
+older than surface.npy: both against reference.npy) plus an F-score at one voxel, prints one
+table and writes OUT/summary.json (and OUT/table.txt). The two baselines also get a row (marked *) at their best τ × γ per scene, re-thresholded from their own result
 caches: at the method's defaults a baseline may keep almost nothing, and the comparison
 should not rest on that (--no-tune leaves these rows out).
 
@@ -181,9 +182,15 @@ class Reference:
         return self._tree
 
 
-def measure(points: np.ndarray, ref: Reference, tol_vox: float = 1.0) -> dict:
+def measure(points: np.ndarray, ref: Reference, tol_vox: float = 1.0, surface: Reference | None = None) -> dict:
     """DTU-style accuracy/completeness (surfacenet_addon.evaluation.evaluate_points) of points
-    against ref, plus precision, recall and F-score at tol_vox voxels (on the thinned clouds)."""
+    against ref, plus precision, recall and F-score at tol_vox voxels (on the thinned clouds).
+
+    surface: the whole surface (seen or not); when given, accuracy and precision are measured
+    against it and completeness and recall against ref (the surface at least two views see),
+    as DTU does: a point on a surface no view sees is not an error, a hole there is not one
+    either. None: both against ref.
+    """
     from scipy.spatial import cKDTree
 
     from surfacenet_addon.evaluation import evaluate_points, thin_points
@@ -191,17 +198,39 @@ def measure(points: np.ndarray, ref: Reference, tol_vox: float = 1.0) -> dict:
     points = np.asarray(points, np.float64).reshape(-1, 3)
     pts_t = points[thin_points(points, ref.spacing, ref.seed)] if len(points) else points
     res = evaluate_points(pts_t, ref.points, ref.voxel_size, spacing=ref.spacing, seed=ref.seed)
+    acc_ref = ref if surface is None else surface
+    if surface is not None:
+        acc = evaluate_points(pts_t, surface.points, ref.voxel_size, spacing=ref.spacing, seed=ref.seed)
+        for k in ("accuracy_mean", "accuracy_median", "accuracy_inlier_fraction"):
+            res[k] = acc[k]
+        for k in ("mean", "median"):
+            res[f"overall_{k}"] = (res[f"accuracy_{k}"] + res[f"completeness_{k}"]) / 2
+        for k in ("accuracy_mean", "accuracy_median", "overall_mean", "overall_median"):
+            res[k + "_vox"] = res[k] / ref.voxel_size
+        res["surface_points"] = surface.count
     res["points"] = int(len(points))
     res["reference_points"] = ref.count
     tol = tol_vox * ref.voxel_size
     if len(pts_t):
-        precision = float((ref.tree.query(pts_t, k=1, distance_upper_bound=tol)[0] < tol).mean())
+        precision = float((acc_ref.tree.query(pts_t, k=1, distance_upper_bound=tol)[0] < tol).mean())
         recall = float((cKDTree(pts_t).query(ref.points, k=1, distance_upper_bound=tol)[0] < tol).mean())
     else:
         precision, recall = float("nan"), 0.0
     f = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
     res.update({f"precision_{tol_vox:g}vox": precision, f"recall_{tol_vox:g}vox": recall, f"fscore_{tol_vox:g}vox": f})
     return res
+
+
+def load_scene_references(scene: str, voxel_size: float) -> tuple[Reference, Reference | None]:
+    """(seen, surface) of a scene folder: reference.npy (the surface at least two views see,
+    for completeness) and surface.npy (the whole surface, for accuracy; None where an older
+    scene has none, and then accuracy is measured against the seen part)."""
+    from surfacenet_addon.evaluation import load_reference
+
+    seen = Reference(load_reference(os.path.join(scene, "reference.npy")), voxel_size)
+    path = os.path.join(scene, "surface.npy")
+    surface = Reference(load_reference(path), voxel_size) if os.path.isfile(path) else None
+    return seen, surface
 
 
 def row_of(metrics: dict, report: dict | None = None) -> dict:
@@ -296,8 +325,10 @@ def setting_label(s: dict) -> str:
     return f"τ={s['tau']:g} γ={s['gamma']:g}"
 
 
-def ablate_cache(cache_path: str, ref: Reference, settings: list[dict], nv: int = 5) -> list[dict]:
-    """Re-threshold one run's result cache for every setting (no network) and measure each."""
+def ablate_cache(cache_path: str, ref: Reference, settings: list[dict], nv: int = 5,
+                 surface: Reference | None = None) -> list[dict]:
+    """Re-threshold one run's result cache for every setting (no network) and measure each
+    (accuracy against `surface` when given, see measure)."""
     from surfacenet_addon.job import Params
     from surfacenet_addon.result_cache import load_cache
     from surfacenet_addon.surface_extraction import Extractor
@@ -309,7 +340,7 @@ def ablate_cache(cache_path: str, ref: Reference, settings: list[dict], nv: int 
         surf = ex.extract(Params(tau=s["tau"], gamma=s["gamma"], beta=s["beta"], nv=s.get("nv") or nv,
                                  subvoxel=s.get("subvoxel", True)))
         secs = time.perf_counter() - t0
-        m = measure(surf.points, ref)
+        m = measure(surf.points, ref, surface=surface)
         m["seconds"] = secs
         rows.append({**s, **m})
     return rows
@@ -441,7 +472,6 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
              threads: int | None = None, device: str = "auto", methods=METHODS, log=None,
              nerf_views: int = 30, nerf_grid: int = 160, tune: bool = True) -> dict:
     """Run everything; returns the summary dict (also written to out/summary.json)."""
-    from surfacenet_addon.evaluation import load_reference
     from surfacenet_addon.job import load_job
     from surfacenet_addon.ply import read_ply
     from surfacenet_addon.weights import default_weights_path
@@ -458,7 +488,7 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
         for scene in scenes:
             name = os.path.basename(scene)
             job = load_job(scene)
-            ref = Reference(load_reference(os.path.join(scene, "reference.npy")), job.voxel_size)
+            ref, surface = load_scene_references(scene, job.voxel_size)
             entry = {"voxel_size": job.voxel_size, "reference_points": ref.count, "views": len(job.cameras),
                      "methods": {}}
             for method in methods:
@@ -466,7 +496,7 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
                 os.makedirs(os.path.dirname(ply), exist_ok=True)
                 w = w_untrained if method == "untrained" else weights  # variants: the trained weights
                 rep = run_reconstruction(reconstruct_command(scene, ply, method, w, threads=threads, device=device), ply, log)
-                m = {} if "error" in rep else measure(read_ply(ply)[0], ref)
+                m = {} if "error" in rep else measure(read_ply(ply)[0], ref, surface=surface)
                 row = row_of(m, rep)
                 entry["methods"][method] = {"metrics": row, "report": rep}
                 table.append((name, method, row))
@@ -476,7 +506,8 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
                     e = entry["methods"][method]
                     if "error" in e["report"]:
                         continue
-                    best = best_setting(ablate_cache(os.path.join(out, name, f"{method}.npz"), ref, tuning_settings()))
+                    best = best_setting(ablate_cache(os.path.join(out, name, f"{method}.npz"), ref, tuning_settings(),
+                                                     surface=surface))
                     # the run's time: re-thresholding its cache costs next to nothing
                     best["extract_seconds"], best["seconds"] = best["seconds"], e["metrics"].get("seconds")
                     e["tuned"] = best
@@ -485,11 +516,11 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
             trained_ok = "trained" in entry["methods"] and "error" not in entry["methods"]["trained"]["report"]
             if ablation and trained_ok:
                 cache = os.path.join(out, name, "trained.npz")
-                abl_rows[name] = ablate_cache(cache, ref, ablation_settings())
+                abl_rows[name] = ablate_cache(cache, ref, ablation_settings(), surface=surface)
                 ply = os.path.join(out, name, "trained_s64.ply")
                 rep = run_reconstruction(reconstruct_command(scene, ply, "trained", weights, cube_size=64,
                                                              threads=threads, device=device), ply, log)
-                m = {} if "error" in rep else measure(read_ply(ply)[0], ref)
+                m = {} if "error" in rep else measure(read_ply(ply)[0], ref, surface=surface)
                 s64_rows.append((name, row_of(m, rep)))
                 entry["ablation"] = {"settings": abl_rows[name], "s64": {"metrics": s64_rows[-1][1], "report": rep}}
             summary["scenes"][name] = entry

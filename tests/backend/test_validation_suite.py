@@ -1,0 +1,145 @@
+"""The validation suite's pure-Python parts: its split (benchmarks/suite_spec.py), DTU-style
+measures with accuracy against the whole surface (benchmarks/validate.measure), and the
+scoring's per-kind means, result cache and silhouettes (benchmarks/suite_score.py)."""
+import importlib.util
+import json
+import math
+import os
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "benchmarks", f"{name}.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+SPEC = _load("suite_spec")
+V = _load("validate")
+S = _load("suite_score")
+
+
+def _plane(x0, x1, y0, y1, z=0.0, step=0.01):
+    x, y = np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step), indexing="ij")
+    return np.stack([x.ravel(), y.ravel(), np.full(x.size, z)], axis=1)
+
+
+# --------------------------------------------------------------------------- the split
+
+
+def test_split_is_deterministic_disjoint_and_covers_every_kind():
+    a, b = SPEC.suite_scenes(), SPEC.suite_scenes()
+    assert a == b and len(a) == 12
+    dev, test = SPEC.suite_scenes(split="dev"), SPEC.suite_scenes(split="test")
+    names_dev, names_test = {s["name"] for s in dev}, {s["name"] for s in test}
+    assert not names_dev & names_test and names_dev | names_test == {s["name"] for s in a}
+    assert not {tuple(s["seed"]) for s in dev} & {tuple(s["seed"]) for s in test}
+    assert len({tuple(s["seed"]) for s in a}) == len(a)
+    for half in (dev, test):
+        assert sorted(s["kind"] for s in half) == sorted(SPEC.KINDS)
+    # more variants keep the first ones where they were, and keep alternating halves
+    four = SPEC.suite_scenes(per_kind=4)
+    assert [s for s in four if s["variant"] < 2] == a
+    assert [s["split"] for s in four if s["kind"] == "facade"] == ["dev", "test", "dev", "test"]
+    assert SPEC.scene_name("facade", 3) == "facade_test1"
+    # a three-number seed: no two-number training seed [seed, i] gives the same stream
+    assert all(len(s["seed"]) == 3 and s["seed"][0] == SPEC.SUITE_SEED for s in a)
+
+
+def test_split_refuses_bad_arguments():
+    with pytest.raises(ValueError, match="split"):
+        SPEC.suite_scenes(split="train")
+    with pytest.raises(ValueError, match="unknown scene kind"):
+        SPEC.suite_scenes(kinds=("facade", "forest"))
+    with pytest.raises(ValueError):
+        SPEC.split_of(-1)
+
+
+# --------------------------------------------------------------------------- measuring
+
+
+def test_accuracy_against_the_whole_surface_completeness_against_the_seen_part():
+    voxel = 0.02
+    seen = _plane(0, 0.6, 0, 0.6)                       # the part two views see
+    hidden = _plane(0.6, 1.0, 0, 0.6)                   # surface no view sees
+    surface = np.concatenate([seen, hidden])
+    ref, surf = V.Reference(seen, voxel), V.Reference(surface, voxel)
+    # points on the whole surface: perfect against the whole surface, complete
+    m = V.measure(surface, ref, surface=surf)
+    assert m["accuracy_mean_vox"] == pytest.approx(0, abs=1e-9) and m["fscore_1vox"] == pytest.approx(1.0)
+    assert m["completeness_median_vox"] == pytest.approx(0, abs=1e-9)
+    # against the seen part only, the hidden points would count as errors (what was fixed)
+    old = V.measure(surface, ref)
+    assert old["accuracy_mean_vox"] > 3 and old["precision_1vox"] < 0.7
+    # points on the hidden part only: accurate, but they complete nothing of the seen part
+    m = V.measure(hidden, ref, surface=surf)
+    assert m["accuracy_median_vox"] == pytest.approx(0, abs=1e-9) and m["precision_1vox"] == 1.0
+    assert m["recall_1vox"] < 0.05 and m["completeness_median_vox"] > 5
+    # a false surface 3 voxels in front: inaccurate and incomplete at one voxel
+    m = V.measure(seen + [0, 0, 3 * voxel], ref, surface=surf)
+    assert m["accuracy_median_vox"] == pytest.approx(3, abs=0.05) and m["fscore_1vox"] == 0.0
+    assert m["surface_points"] == len(surface) and m["reference_points"] == len(seen)
+
+
+def test_load_scene_references_falls_back_without_surface(tmp_path):
+    seen = _plane(0, 0.2, 0, 0.2)
+    np.save(tmp_path / "reference.npy", seen)
+    ref, surf = V.load_scene_references(str(tmp_path), 0.02)
+    assert surf is None and ref.count == len(seen)
+    np.save(tmp_path / "surface.npy", np.concatenate([seen, _plane(0.2, 0.4, 0, 0.2)]))
+    ref, surf = V.load_scene_references(str(tmp_path), 0.02)
+    assert surf.count == 2 * len(seen)
+
+
+# --------------------------------------------------------------------------- scoring
+
+
+def _row(f, acc=1.0):
+    return {"fscore_1vox": f, "accuracy_mean_vox": acc, "accuracy_median_vox": acc / 2, "completeness_mean_vox": 2.0,
+            "completeness_median_vox": 1.0, "points": 100, "seconds": 10.0}
+
+
+def test_summarise_means_per_kind_and_half():
+    specs = SPEC.suite_scenes(per_kind=4, kinds=("facade", "sparse"))
+    results = {s["name"]: {"w": _row(0.1 * (i + 1))} for i, s in enumerate(specs)}
+    results["sparse_dev1"]["w"]["accuracy_mean_vox"] = float("nan")  # a run with no points
+    out = S.summarise(results, specs, ["w"])
+    assert set(out) == {"dev", "test"}
+    # facade variants 0..3 are scenes 1..4: dev = variants 0, 2 (F 0.1, 0.3), test = 1, 3
+    assert out["dev"]["w"]["kinds"]["facade"]["fscore_1vox"] == pytest.approx(0.2)
+    assert out["test"]["w"]["kinds"]["facade"]["fscore_1vox"] == pytest.approx(0.3)
+    assert out["dev"]["w"]["all"]["scenes"] == 4
+    assert math.isnan(out["dev"]["w"]["kinds"]["sparse"]["accuracy_mean_vox"])
+    assert out["test"]["w"]["kinds"]["sparse"]["accuracy_mean_vox"] == pytest.approx(1.0)
+    text = S.format_summary(results, specs, ["w"])
+    assert "dev half" in text and "test half" in text and "facade_test1" in text
+
+
+def test_cached_results_are_found_by_key_here_or_in_a_sibling(tmp_path):
+    key = S.result_key("shipped", "abc", "job1")
+    other = tmp_path / "other" / "floating_dev0"
+    other.mkdir(parents=True)
+    (other / "shipped.json").write_text(json.dumps({"key": key, "metrics": _row(0.5)}))
+    out = tmp_path / "mine"
+    assert S.find_cached(str(out), "floating_dev0", "shipped", key)["metrics"]["fscore_1vox"] == 0.5
+    # another scene file (job hash) or other weights: not reused
+    assert S.find_cached(str(out), "floating_dev0", "shipped", S.result_key("shipped", "abc", "job2")) is None
+    assert S.find_cached(str(out), "floating_dev0", "weights", S.result_key("weights", "def", "job1")) is None
+    assert S.result_key("photo-consistency", "abc", "j")["weights_sha256"] is None
+
+
+def test_dark_backdrop_masks_keep_the_object_and_drop_specks():
+    img = np.zeros((60, 80, 3), np.uint8)
+    img[10:40, 20:50] = 120
+    img[25, 30] = 0          # a dark pixel inside the object: closed
+    img[55, 75] = 200        # a bright speck on the backdrop: not the largest part
+    (m,) = S.dark_backdrop_masks([img])
+    assert m[25, 30] and m[20, 30] and not m[55, 75] and not m[5, 5]
+    assert abs(int(m.sum()) - 30 * 30) < 40
