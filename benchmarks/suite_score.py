@@ -15,7 +15,8 @@ Each result is measured like DTU (benchmarks/validate.measure): accuracy and pre
 against the whole surface (surface.npy), completeness and recall against the surface at
 least two views see (reference.npy); F@1 voxel, mean / median accuracy and completeness in
 voxels. The table gives every scene, then per half (dev, test) the mean of each kind and of
-the half; OUT/summary.json holds it all, OUT/table.txt the table.
+the half; OUT/summary.json holds it all, OUT/table.txt the table (OUT/table.md the means
+in Markdown).
 
 Resumable: each (scene, method) result is cached as OUT/SCENE/METHOD.json with the weights'
 SHA-256 and the scene's job.json hash; a rerun reuses what matches, here or in a sibling
@@ -179,6 +180,28 @@ def format_summary(results: dict, specs: list[dict], methods: list[str]) -> str:
         parts.append(format_rows(agg, f"{split} half: mean per kind and over its {n} scenes"))
     parts.append("— : no points (in some scene, for a mean): no distance to average")
     return "\n\n".join(parts)
+
+
+def format_markdown(halves: dict, methods: list[str]) -> str:
+    """Each half's per-kind and overall means as a Markdown table (for docs/MODEL_CARD.md)."""
+    lines = ["| half | kind | method | F@1 voxel | acc mean / median | compl mean / median | scenes |",
+             "|---|---|---|---|---|---|---|"]
+
+    def num(v, f):
+        return "—" if v is None or not math.isfinite(v) else f.format(v)
+
+    for split, by_method in halves.items():
+        for kind in list(suite_spec.KINDS) + ["mean"]:
+            for m in methods:
+                r = by_method.get(m, {}).get("all") if kind == "mean" else by_method.get(m, {}).get("kinds", {}).get(kind)
+                if r is None:
+                    continue
+                label = f"**{kind}**" if kind == "mean" else kind
+                lines.append(f"| {split} | {label} | {m} | {num(r['fscore_1vox'], '{:.3f}')} | "
+                             f"{num(r['accuracy_mean_vox'], '{:.2f}')} / {num(r['accuracy_median_vox'], '{:.2f}')} | "
+                             f"{num(r['completeness_mean_vox'], '{:.2f}')} / {num(r['completeness_median_vox'], '{:.2f}')} | "
+                             f"{r['scenes']} |")
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------- real photos
@@ -365,6 +388,8 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
     _write(summary, out)
     with open(os.path.join(out, "table.txt"), "w") as f:
         f.write(summary["table"] + "\n")
+    with open(os.path.join(out, "table.md"), "w") as f:
+        f.write(format_markdown(summary["halves"], list(methods)) + "\n")
     return summary
 
 

@@ -120,6 +120,9 @@ def test_summarise_means_per_kind_and_half():
     assert out["test"]["w"]["kinds"]["sparse"]["accuracy_mean_vox"] == pytest.approx(1.0)
     text = S.format_summary(results, specs, ["w"])
     assert "dev half" in text and "test half" in text and "facade_test1" in text
+    md = S.format_markdown(out, ["w"]).splitlines()
+    assert len(md) == 2 + 2 * 3  # header, rule, per half: facade, sparse, mean
+    assert md[2].startswith("| dev | facade | w | 0.200 |") and "| — / 0.50 |" in md[3]
 
 
 def test_cached_results_are_found_by_key_here_or_in_a_sibling(tmp_path):
