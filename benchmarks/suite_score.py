@@ -317,8 +317,7 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
     methods: dict[str, str | None] = {}  # label → weights path (None: photo-consistency)
     if weights:
         methods["weights"] = weights
-    if (shipped or not weights) and shipped_path and not (
-            weights and file_sha256(weights) == file_sha256(shipped_path)):
+    if shipped and shipped_path and not (weights and file_sha256(weights) == file_sha256(shipped_path)):
         methods["shipped"] = shipped_path
     untrained_path = None
     if baselines:
@@ -327,7 +326,11 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
             V.untrained_weights(weights, untrained_path)
         methods["untrained"] = untrained_path
         methods["photo-consistency"] = None
+    if not methods:
+        raise ValueError("nothing to score: give --weights, keep the shipped weights or add --baselines")
     shas = {m: (file_sha256(w) if w else None) for m, w in methods.items()}
+    if "untrained" in shas:  # the same network wherever it is written: key it by what made it
+        shas["untrained"] = "untrained-seed0-like-" + file_sha256(weights or shipped_path)
     specs = [s for s in suite_spec.suite_scenes(per_kind, split)
              if os.path.isfile(os.path.join(suite, s["name"], "reference.npy"))]
     missing = [s["name"] for s in suite_spec.suite_scenes(per_kind, split) if s not in specs]
@@ -407,7 +410,8 @@ def main(argv=None) -> int:
     p.add_argument("--suite", default=DEFAULT_SUITE, help="the rendered suite (default: runs/suite)")
     p.add_argument("--split", choices=["dev", "test", "all"], default="all")
     p.add_argument("--per-kind", type=int, default=2, help="variants per kind the suite was rendered with")
-    p.add_argument("--no-shipped", action="store_true", help="leave out the shipped weights' rows")
+    p.add_argument("--no-shipped", action="store_true",
+                   help="leave out the shipped weights' rows (with --baselines alone: only the baselines)")
     p.add_argument("--baselines", action="store_true", help="also the untrained network and photo-consistency")
     p.add_argument("--real", action="store_true", help="also dino, temple and lego (tens of minutes on 2 cores)")
     p.add_argument("--dtu", action="store_true", help="also reconstruct DTU scan 9 and render its picture")
@@ -425,6 +429,9 @@ def main(argv=None) -> int:
                                             for s in suite_spec.suite_scenes(a.per_kind, a.split)):
         print(f"error: no {a.split} scenes of the suite in {a.suite}; render them with "
               ".venv/bin/python benchmarks/suite_render.py --out " + a.suite, file=sys.stderr)
+        return 2
+    if a.no_shipped and not a.weights and not a.baselines:
+        print("error: nothing to score: give --weights, leave out --no-shipped or add --baselines", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     summary = score(a.suite, os.path.abspath(a.out), a.weights, a.split, not a.no_shipped, a.baselines, a.real, a.dtu,

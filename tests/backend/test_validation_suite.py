@@ -146,3 +146,9 @@ def test_dark_backdrop_masks_keep_the_object_and_drop_specks():
     (m,) = S.dark_backdrop_masks([img])
     assert m[25, 30] and m[20, 30] and not m[55, 75] and not m[5, 5]
     assert abs(int(m.sum()) - 30 * 30) < 40
+
+
+def test_score_refuses_to_score_nothing(tmp_path):
+    with pytest.raises(ValueError, match="nothing to score"):
+        S.score(str(tmp_path / "suite"), str(tmp_path / "out"), None, shipped=False, baselines=False)
+    assert S.main(["--out", str(tmp_path / "o"), "--suite", str(tmp_path / "none")]) == 2  # no suite rendered
