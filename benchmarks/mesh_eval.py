@@ -7,7 +7,7 @@
 Reconstructs a held-out scene of the training renderer (synthetic_scene.write_scene) or a
 scene folder made by benchmarks/cycles_scenes.py, once, with the default parameters (τ = 0.7,
 γ = 0.8, N_v = 5); then from its cache the points (surface_extraction) and the mesh
-(surface_mesh), the mesh sampled area-uniformly at 8 samples per voxel face area, both scored
+(surface_mesh, default settings, and with pull 0: the bare iso-surface), the mesh sampled area-uniformly at 8 samples per voxel face area, both scored
 with validate.measure (DTU-style, in voxels; both clouds thinned to half a voxel). Prints one
 row per output and the mesh's size and build time.
 """
@@ -31,7 +31,7 @@ from surfacenet_addon.job import Params, load_job  # noqa: E402
 from surfacenet_addon.pipeline import RunOptions, reconstruct, reconstruct_two_pass  # noqa: E402
 from surfacenet_addon.result_cache import load_cache, save_cache  # noqa: E402
 from surfacenet_addon.surface_extraction import Extractor  # noqa: E402
-from surfacenet_addon.surface_mesh import MeshBuilder  # noqa: E402
+from surfacenet_addon.surface_mesh import MeshBuilder, MeshSettings  # noqa: E402
 
 KEYS = ("accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox", "completeness_median_vox", "fscore_1vox")
 
@@ -92,11 +92,14 @@ def main(argv=None) -> int:
     builder.build(Params(tau=0.65))
     t_tau = time.perf_counter() - t0
     samples = sample_mesh(mesh.vertices, mesh.faces, 8.0 / job.voxel_size**2)
-    rows = {"points": measure(surf.points, ref), "mesh samples": measure(samples, ref)}
+    iso = builder.build(Params(), MeshSettings(pull=0.0))
+    iso_samples = sample_mesh(iso.vertices, iso.faces, 8.0 / job.voxel_size**2)
+    rows = {"points": measure(surf.points, ref), "mesh samples": measure(samples, ref),
+            "iso (pull 0)": measure(iso_samples, ref)}
     print(f"scene {d}: {cache.n_voxels:,} candidates, network run {seconds and round(seconds, 1)} s")
     print("output          count      acc mean   acc med  compl mean  compl med    F@1vox")
     for name, m in rows.items():
-        n = len(surf.points) if name == "points" else len(samples)
+        n = {"points": len(surf.points), "mesh samples": len(samples)}.get(name, len(iso_samples))
         print(f"{name:14s} {n:8d}  " + "  ".join(f"{m[k]:9.3f}" for k in KEYS))
     print(f"mesh: {len(mesh):,} triangles, {len(mesh.vertices):,} vertices; built in {t_mesh:.3f} s "
           f"(first), {t_tau:.3f} s after a τ change")

@@ -117,6 +117,10 @@ class Extractor:
         """(M,) fused probabilities of every row for N_v (kept per N_v, see KEEP_NV)."""
         return self._state(int(nv)).probs
 
+    def subvoxel_offsets(self, nv: int, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), 3) float32 sub-voxel offsets (voxels) of `rows` for N_v, as the points get them."""
+        return self._offsets(self._state(int(nv)), np.asarray(rows))
+
     def groups(self) -> RayGroups:
         """The cache's rays, grouped for pooling (computed once per cache)."""
         if self._groups is None:

@@ -19,9 +19,13 @@ low p), with about half the vertices of marching cubes and well-shaped quads. Ea
 split along its shorter diagonal.
 
 Because p is a surface probability (high in a band two to three voxels thick, low on both
-sides), the iso-surface is a thin closed shell around that band: two sheets a voxel or two
-apart, joined at the rims. It renders as one surface; its samples measure like the points
-(docs/MODEL_CARD.md, "Mesh").
+sides), the iso-surface is a thin closed shell around that band: two sheets a voxel or more
+apart, joined at the rims. So each vertex then moves `MeshSettings.pull` (¾) of the way to
+the band's centre: the mean sub-voxel centre (subvoxel.py, the points' own positions) of the
+inside voxels of its crossing edges. The sheets come within a fraction of a voxel of each
+other and of the surface, still apart (at 1 they would lie on and through each other); on a
+held-out scene of the training renderer this
+took the samples' median accuracy from 1.33 to 1.01 voxels (docs/MODEL_CARD.md, "Mesh").
 
 Vertex colours: each vertex takes the mean colour (`voxel_colors`) of the inside voxels of its
 crossing edges. Small islands: connected components with fewer than
@@ -49,12 +53,17 @@ class MeshSettings:
     """Voxels of the field around the points' voxels (Chebyshev radius; 0: the points' voxels only)."""
     min_island_faces: int = 100
     """Connected pieces with fewer triangles are removed (0 keeps all)."""
+    pull: float = 0.75
+    """How far each vertex moves towards the band's centre (the sub-voxel centres of the voxels
+    beside it): 0 leaves the iso-surface at τ, 1 lays both sheets onto the centre."""
 
     def validate(self) -> None:
         if not 0 <= int(self.neighbourhood) <= 3:
             raise InputError(f"the mesh neighbourhood must be 0 to 3 voxels, got {self.neighbourhood}")
         if int(self.min_island_faces) < 0:
             raise InputError(f"min_island_faces must be non-negative, got {self.min_island_faces}")
+        if not 0.0 <= float(self.pull) <= 1.0:
+            raise InputError(f"the mesh's pull must lie in [0, 1], got {self.pull}")
 
 
 @dataclass
@@ -123,12 +132,16 @@ def surface_nets(
     missing: np.ndarray | float,
     subvoxel: bool = True,
     min_island_faces: int = 0,
+    targets: np.ndarray | None = None,
+    pull: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The surface values = 0 of a sparse scalar field on the voxel lattice.
 
     coords: (K, 3) int distinct voxel indices; values: (K,) float, > 0 inside;
     colors: (K, 3) uint8; missing: scalar or (K,) the value (≤ 0) a voxel not in coords takes,
-    as seen from each inside voxel next to it.
+    as seen from each inside voxel next to it. targets: (K, 3) or None, a position (voxel
+    units) per voxel; each vertex then moves `pull` of the way to the mean target of its
+    crossing edges' inside voxels.
     Returns vertices (V, 3) float64 in voxel index units, faces (F, 3) int64, colours (V, 3) uint8.
     """
     coords = np.asarray(coords, np.int64).reshape(-1, 3)
@@ -146,7 +159,7 @@ def surface_nets(
     k_in = keys[inside]
     f_in = values[inside]
 
-    quads, points, cols = [], [], []
+    quads, points, cols, tgts = [], [], [], []
     for a in range(3):
         b, c = (a + 1) % 3, (a + 2) % 3
         sa, sb, sc = grid.strides[a], grid.strides[b], grid.strides[c]
@@ -163,6 +176,8 @@ def surface_nets(
             p[:, a] += sign * t
             points.append(p)
             cols.append(colors[inside[cross]])
+            if targets is not None:
+                tgts.append(targets[inside[cross]])
             u = k_in[cross] if sign > 0 else nb[cross]  # the edge's lower voxel
             # The four cells (keyed by their lowest voxel) around the edge, counter-clockwise
             # seen from +a; reversed when the inside voxel is the upper one.
@@ -186,6 +201,10 @@ def surface_nets(
         d1 = grid.strides[0] // d2
         rel = np.stack([cells // grid.strides[0], cells // d2 % d1, cells % d2], 1)
         verts = (rel + grid.lo).astype(np.float64) + 0.5
+    if targets is not None and pull:
+        tg = np.concatenate(tgts)
+        mean_t = np.stack([np.bincount(inv, weights=tg[corner, i], minlength=nvert) for i in range(3)], 1)
+        verts += pull * (mean_t / count[:, None] - verts)
     vcols = np.stack([np.bincount(inv, weights=cols[corner, i], minlength=nvert) for i in range(3)], 1)
     vcols = np.clip(np.rint(vcols / count[:, None]), 0, 255).astype(np.uint8)
 
@@ -243,9 +262,13 @@ class MeshBuilder:
         probs = self.extractor.fused(params.nv)
         field = self._near(rows, int(settings.neighbourhood))
         tau = np.full(len(field), float(params.tau)) if res is None else res.thresholds[c.voxel_cube[field]]
+        coords = c.voxel_coords[field]
+        pull = float(settings.pull) if params.subvoxel else 0.0
+        targets = coords + self.extractor.subvoxel_offsets(params.nv, field) if pull else None
         verts, faces, colors = surface_nets(
-            c.voxel_coords[field], probs[field].astype(np.float64) - tau, c.voxel_colors[field],
+            coords, probs[field].astype(np.float64) - tau, c.voxel_colors[field],
             missing=-tau, subvoxel=bool(params.subvoxel), min_island_faces=int(settings.min_island_faces),
+            targets=targets, pull=pull,
         )
         world = c.origin[None, :] + verts * c.voxel_size
         return SurfaceMesh(world, faces.astype(np.int32), colors)

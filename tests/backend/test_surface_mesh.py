@@ -72,7 +72,7 @@ def test_surface_nets_of_a_solid_ball_is_closed_outward_and_on_the_sphere():
 def test_mesh_of_a_spherical_band_lies_on_its_iso_surface():
     cache = _sphere_cache()
     tau = 0.7
-    mesh = surface_mesh(cache, Params(tau=tau, gamma=0.0, nv=1))
+    mesh = surface_mesh(cache, Params(tau=tau, gamma=0.0, nv=1), MeshSettings(pull=0.0))
     assert len(mesh) > 1000 and mesh.faces.dtype == np.int32
     d = np.linalg.norm(_to_voxels(cache, mesh.vertices) - CENTRE, axis=1) - RADIUS
     # A surface probability's iso-surface is a shell on both sides of the band, at the
@@ -88,6 +88,23 @@ def test_mesh_of_a_spherical_band_lies_on_its_iso_surface():
     vol = _signed_volume(_to_voxels(cache, mesh.vertices), mesh.faces)
     expect = 4 / 3 * np.pi * ((RADIUS + iso) ** 3 - (RADIUS - iso) ** 3)
     assert vol == pytest.approx(expect, rel=0.1)
+
+
+def test_the_pull_lays_the_sheets_near_the_band_centre():
+    cache = _sphere_cache()
+    params = Params(tau=0.7, gamma=0.0, nv=1)
+    iso = surface_mesh(cache, params, MeshSettings(pull=0.0))
+    pulled = surface_mesh(cache, params)  # the default pull, 3/4
+    assert len(iso.vertices) == len(pulled.vertices) and len(iso) == len(pulled)  # the same vertices, moved
+    d_iso = np.linalg.norm(_to_voxels(cache, iso.vertices) - CENTRE, axis=1) - RADIUS
+    d = np.linalg.norm(_to_voxels(cache, pulled.vertices) - CENTRE, axis=1) - RADIUS
+    assert np.abs(d).mean() < 0.6 * np.abs(d_iso).mean(), (np.abs(d).mean(), np.abs(d_iso).mean())
+    assert np.mean(np.sign(d) == np.sign(d_iso)) > 0.95  # the sheets stay on their sides
+    # Voxel-centre points give voxel-centre meshes: no pull there.
+    blocky = surface_mesh(cache, Params(tau=0.7, gamma=0.0, nv=1, subvoxel=False))
+    assert np.allclose(_to_voxels(cache, blocky.vertices) % 1.0, 0.5)
+    with pytest.raises(Exception, match="pull"):
+        surface_mesh(cache, params, MeshSettings(pull=1.5))
 
 
 def test_vertex_colours_come_from_the_voxels_beside_them():
@@ -169,3 +186,4 @@ def test_mesh_ply_round_trip(tmp_path):
     assert np.all(faces["n"] == 3) and np.array_equal(faces["v"], mesh.faces)
     with pytest.raises(ValueError, match="outside"):
         write_mesh_ply(path, mesh.vertices[:3], mesh.faces)
+
