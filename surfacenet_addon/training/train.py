@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from ..runtime import choose_runtime
 from ..surfacenet import SurfaceNet, SurfaceNetConfig
 from ..weights import load_weights, save_weights
+from .blender_samples import BlenderPool
 from .config import TrainConfig
 from .samples import RenderedScene, SampleConfig, augmented_views, cube_inputs, make_batch, make_scene, sample_cube
 
@@ -99,6 +100,8 @@ class ScenePool:
         self.cfg, self.rank, self.device = cfg, rank, device
         self.cache: dict[int, RenderedScene] = {}
         self.render_s = 0.0
+        # Blender/Cycles scenes from disk, for the blender_mix share of the cubes
+        self.blender = BlenderPool(cfg.blender_data, cfg.seed, rank, cfg.pool, cfg.refresh) if cfg.blender_mix > 0 else None
 
     def at(self, step: int) -> list[RenderedScene]:
         last = step // self.cfg.refresh + self.cfg.pool
@@ -112,6 +115,19 @@ class ScenePool:
             if i not in ids:
                 del self.cache[i]
         return [self.cache[i] for i in ids]
+
+    def batch(self, step: int, gen: torch.Generator, device) -> tuple:
+        """The cubes of step `step` → x, label, mask (samples.make_batch): each cube comes from
+        the Blender pool with probability blender_mix (no extra draw when it is 0, so runs
+        without Blender data see the batches they always saw)."""
+        cfg = self.cfg
+        n_b = int((torch.rand(cfg.batch, generator=gen) < cfg.blender_mix).sum()) if self.blender else 0
+        parts = []
+        if n_b < cfg.batch:
+            parts.append(make_batch(self.at(step), cfg.batch - n_b, cfg.sample, gen, device))
+        if n_b:
+            parts.append(make_batch(self.blender.at(step), n_b, cfg.sample, gen, device))
+        return tuple(torch.cat(p) for p in zip(*parts))
 
 
 def batch_generator(cfg: TrainConfig, rank: int, step: int) -> torch.Generator:
@@ -131,7 +147,7 @@ class BatchStream(torch.utils.data.IterableDataset):
         k = self.start
         while True:
             gen = batch_generator(self.cfg, self.rank, k)
-            x, label, mask = make_batch(pool.at(k), self.cfg.batch, self.cfg.sample, gen, self.device)
+            x, label, mask = pool.batch(k, gen, self.device)
             yield k, x, label, mask, pool.render_s
             k += 1
 
@@ -143,7 +159,7 @@ def batches(trainer, workers: int):
         k = trainer.step
         while True:
             gen = batch_generator(trainer.cfg, trainer.rank, k)
-            yield (k, *make_batch(pool.at(k), trainer.cfg.batch, trainer.cfg.sample, gen, trainer.data_device), pool.render_s)
+            yield (k, *pool.batch(k, gen, trainer.data_device), pool.render_s)
             k += 1
     ds = BatchStream(trainer.cfg, trainer.rank, trainer.step)
     yield from torch.utils.data.DataLoader(ds, batch_size=None, num_workers=workers, prefetch_factor=2)
@@ -248,9 +264,9 @@ class Trainer:
     """State of one training process (one rank)."""
 
     def __init__(self, cfg: TrainConfig, run_dir: str | None, device: str = "auto", rank: int = 0, world: int = 1,
-                 distributed: bool = False):
+                 distributed: bool = False, precision: str = "auto"):
         self.cfg, self.run_dir, self.rank, self.world = cfg, run_dir, rank, world
-        self.runtime = choose_runtime(device)
+        self.runtime = choose_runtime(device, precision)
         torch.manual_seed(cfg.seed * 1000 + rank)
         self.net = SurfaceNet(SurfaceNetConfig(width=cfg.width))
         self.net = self.runtime.prepare_model(self.net)
@@ -305,9 +321,8 @@ class Trainer:
 
     # one step ----------------------------------------------------------------------------
     def next_batch(self):
-        pool = self.pool.at(self.step)
         gen = batch_generator(self.cfg, self.rank, self.step)
-        return make_batch(pool, self.cfg.batch, self.cfg.sample, gen, self.data_device)
+        return self.pool.batch(self.step, gen, self.data_device)
 
     def step_once(self) -> float:
         x, label, mask = self.next_batch()
@@ -398,7 +413,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                     "SurfaceNet weights (weights.save_weights), e.g. the shipped ones; ignored when resuming")
     ap.add_argument("--steps", type=int, help="total steps (overrides the config)")
     ap.add_argument("--width", type=float, help="network width multiplier (overrides the config)")
-    ap.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
+    ap.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N | mps")
+    ap.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
+                    help="auto: the best precision the device runs natively (bf16 on AMX CPUs, fp32 on AVX2)")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = all cores)")
     ap.add_argument("--workers", type=int, default=1, help="data processes (CPU; 0 = make batches in the training process)")
     ap.add_argument("--max-minutes", type=float, help="stop after this much wall time (single process only)")
@@ -451,7 +468,7 @@ def main(argv: list[str]) -> int:
     if args.width:
         d["width"] = args.width
     cfg = TrainConfig.from_dict(_apply_overrides(d, args.set))
-    trainer = Trainer(cfg, args.out, device, rank, world, distributed)
+    trainer = Trainer(cfg, args.out, device, rank, world, distributed, precision=args.precision)
     if args.resume and os.path.exists(ckpt):
         trainer.load(ckpt)
         log(f"resumed from {ckpt} at step {trainer.step}")

@@ -234,11 +234,13 @@ def test_a_small_surfacenet_learns_to_beat_trivial_predictors():
     """The issue-2 learning test: width 0.25 at s = 16, trained here for 100 steps (~40 s) on
     generated cubes, must clearly beat the all-surface predictor's F-score and the best
     constant predictor's loss on held-out validation cubes. (Adam: it gets there in fewer
-    steps than SGD, which is what a bounded test needs.)"""
+    steps than SGD, which is what a bounded test needs.) fp32 on every CPU, so that the
+    outcome does not depend on whether this one has native bf16 (in fp32 on an AVX2 CPU,
+    lr 2e-3 reached F 0.42 against the 0.48 asked; 5e-3 reached 0.53)."""
     torch.manual_seed(0)
-    cfg = small_config(steps=100, lr=2e-3, warmup=5, optimizer="adam", pool=2, refresh=16, val_cubes=12)
+    cfg = small_config(steps=100, lr=5e-3, warmup=5, optimizer="adam", pool=2, refresh=16, val_cubes=12)
     cfg.sample = S.SampleConfig(s=16, n_pairs=2, max_views=4, image_sizes=((80, 64),))
-    tr = Trainer(cfg, None, "cpu")
+    tr = Trainer(cfg, None, "cpu", precision="fp32")
     val = validation_set(cfg, "cpu")
     base = trivial_baselines(val, cfg)
     while tr.step < cfg.steps:
