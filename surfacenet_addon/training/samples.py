@@ -10,7 +10,8 @@ view pairs that look at them, and the network inputs built by colored_voxel_cube
   voxel grid rotated by a random rotation (the cube's axes need not follow the world's).
 - Ground truth: a voxel is surface when its centre lies within half a voxel of the surface,
   |sdf| / |∇sdf| < voxel/2 (the gradient normalisation corrects the non-exact displacement
-  bumps and height fields; exact SDFs have |∇sdf| = 1).
+  bumps and height fields; exact SDFs have |∇sdf| = 1). Blender scenes (blender_samples.py)
+  measure the distance to their triangles instead (RenderedScene.surface_label).
 - Visibility: a point is visible in a view when it projects inside the image, in front of the
   camera, and no deeper than the depth map (3×3 max-pooled, so grazing surfaces are not
   lost) plus a tolerance of `vis_tol` voxels.
