@@ -3,6 +3,8 @@
     PYTHONPATH=. .venv-backend/bin/python benchmarks/mesh_eval.py --seed 900123 [--views 24 --size 160x120
         --voxel-size 0.04] [--out runs/mesh_eval] [--visibility-pass]
     PYTHONPATH=. .venv-backend/bin/python benchmarks/mesh_eval.py --scene DIR     (job.json + reference.npy)
+    PYTHONPATH=. .venv-backend/bin/python benchmarks/mesh_eval.py --cache result.npz --reference DIR/reference.npy
+        [--surface DIR/surface.npy]   (a finished run, e.g. the demo's, with scene_reference.py's truth)
 
 Reconstructs a held-out scene of the training renderer (synthetic_scene.write_scene) or a
 scene folder made by benchmarks/cycles_scenes.py, once, with the default parameters (τ = 0.7,
@@ -59,7 +61,12 @@ def main(argv=None) -> int:
     ap.add_argument("--visibility-pass", action="store_true", help="two runs (the product's default)")
     ap.add_argument("--out", default=os.path.join(ROOT, "runs", "mesh_eval"))
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--cache", help="score this result cache (its voxel size) instead of running")
+    ap.add_argument("--reference", help="with --cache: the points completeness is measured against")
+    ap.add_argument("--surface", help="with --cache: the whole surface, for accuracy (default: --reference)")
     a = ap.parse_args(argv)
+    if a.cache:
+        return score(load_cache(a.cache), a.reference, a.surface, os.path.dirname(os.path.abspath(a.cache)), None)
     if a.scene:
         d = a.scene
     else:
@@ -81,7 +88,13 @@ def main(argv=None) -> int:
         cache = run(job, RunOptions(threads=a.threads, precision="fp32")).cache
         seconds = time.perf_counter() - t0
         save_cache(cache, cache_path)
-    ref = Reference(np.load(os.path.join(d, "reference.npy")), job.voxel_size)
+    return score(cache, os.path.join(d, "reference.npy"), None, d, seconds)
+
+
+def score(cache, reference: str, surface: str | None, d: str, seconds) -> int:
+    """Print and write (d/mesh_eval.json) the points' and the mesh's figures for the cache."""
+    ref = Reference(np.load(reference), cache.voxel_size)
+    whole = Reference(np.load(surface), cache.voxel_size) if surface else None
     ex = Extractor(cache)
     surf = ex.extract(Params())
     builder = MeshBuilder(ex)
@@ -91,12 +104,12 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     builder.build(Params(tau=0.65))
     t_tau = time.perf_counter() - t0
-    samples = sample_mesh(mesh.vertices, mesh.faces, 8.0 / job.voxel_size**2)
+    samples = sample_mesh(mesh.vertices, mesh.faces, 8.0 / cache.voxel_size**2)
     iso = builder.build(Params(), MeshSettings(pull=0.0))
-    iso_samples = sample_mesh(iso.vertices, iso.faces, 8.0 / job.voxel_size**2)
-    rows = {"points": measure(surf.points, ref), "mesh samples": measure(samples, ref),
-            "iso (pull 0)": measure(iso_samples, ref)}
-    print(f"scene {d}: {cache.n_voxels:,} candidates, network run {seconds and round(seconds, 1)} s")
+    iso_samples = sample_mesh(iso.vertices, iso.faces, 8.0 / cache.voxel_size**2)
+    rows = {"points": measure(surf.points, ref, surface=whole), "mesh samples": measure(samples, ref, surface=whole),
+            "iso (pull 0)": measure(iso_samples, ref, surface=whole)}
+    print(f"{d}: {cache.n_voxels:,} candidates, network run {seconds and round(seconds, 1)} s")
     print("output          count      acc mean   acc med  compl mean  compl med    F@1vox")
     for name, m in rows.items():
         n = {"points": len(surf.points), "mesh samples": len(samples)}.get(name, len(iso_samples))
