@@ -297,13 +297,13 @@ def test_strecha_errors(tmp_path):
 
 
 def test_unknown_format_and_path(tmp_path):
-    with pytest.raises(InputError, match="unknown dataset format 'colmap'.*middlebury"):
-        load_dataset(str(tmp_path), "colmap")
+    with pytest.raises(InputError, match="unknown dataset format 'meshroom'.*middlebury"):
+        load_dataset(str(tmp_path), "meshroom")
     with pytest.raises(InputError, match="cannot tell the dataset format"):
         guess_format(str(tmp_path))
     with pytest.raises(InputError, match="not found"):
         load_dataset(str(tmp_path / "missing"))
-    assert set(READERS) == {"middlebury", "dtu", "nerf", "strecha", "json"}
+    assert set(READERS) == {"middlebury", "dtu", "nerf", "strecha", "colmap", "json"}
 
 
 def test_dtu_without_scipy_has_no_bbox(monkeypatch):
