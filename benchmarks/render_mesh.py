@@ -2,11 +2,13 @@
 
     .venv/bin/python benchmarks/render_mesh.py result.npz --out picture.png
         [--tau 0.7 --gamma 0.8 --nv 5] [--direction 1 -1 0.8] [--width 800 --height 600] [--samples 32]
+        [--dataset ../shared/data/dtu_scan9 --format dtu --view 0]   (from a photo's camera)
 
 The mesh is built in Blender's Python from the cache (no backend), put in the scene as the
 Mesh option puts it (operators/result_object.set_mesh, the "Col" vertex colours read by the
-points' material) and rendered with Cycles on the CPU from the mesh's centre along
---direction (default as render_points.py: the thinnest principal axis, turned towards +z).
+points' material) and rendered with Cycles on the CPU from a dataset's camera (--dataset,
+as render_points.py places it) or from the mesh's centre along --direction (default as
+render_points.py: the thinnest principal axis, turned towards +z).
 """
 from __future__ import annotations
 
@@ -35,6 +37,9 @@ def main(argv=None) -> int:
     p.add_argument("--height", type=int, default=600)
     p.add_argument("--samples", type=int, default=32)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--dataset", help="render from a camera of this dataset (file or folder)")
+    p.add_argument("--format", default=None)
+    p.add_argument("--view", default=None, help="the dataset view: a name or an index (default: the first)")
     a = p.parse_args(argv)
     t0 = time.perf_counter()
     job = rp._module("surfacenet_addon.job")
@@ -51,7 +56,10 @@ def main(argv=None) -> int:
     data.materials.append(ro.points_material())
     obj = bpy.data.objects.new("Mesh", data)
     scene.collection.objects.link(obj)
-    scene.camera = rp.auto_camera(scene, mesh.vertices, a.direction)
+    if a.dataset:
+        scene.camera = rp.dataset_camera(scene, a.dataset, a.format, a.view, a.width)
+    else:
+        scene.camera = rp.auto_camera(scene, mesh.vertices, a.direction)
     out = os.path.abspath(a.out)
     os.makedirs(os.path.dirname(out), exist_ok=True)
     scene.render.filepath = out
