@@ -9,8 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-#: Seconds per 32³ cube and view pair; NOTES: bf16 SurfaceNet forward ≈ 38 ms on this CPU.
-SECONDS_PER_CUBE_PAIR = {"cpu": 0.04, "cuda": 0.005}
+from ..surfacenet_addon import run_estimate
+
 #: Largest grid accepted: voxel indices and pixel indices are int32 in the result cache.
 MAX_VOXELS = 2**31 - 1
 #: Rough backend baseline: interpreter, torch and the network's weights.
@@ -61,7 +61,10 @@ def estimate(extent, voxel_size: float, cube_size: int = 32, n_pairs: int = 5, n
     cubes = 1
     for n in grid:
         cubes *= math.ceil(n / core)
-    per = SECONDS_PER_CUBE_PAIR["cuda" if device.startswith("cuda") else "cpu"]
+    # Per cube and pair for this machine's CPU (AVX2 fp32 or AMX bf16) or a GPU: run_estimate's table,
+    # which the command line and the batch script print too.
+    kind = run_estimate.device_kind(device)
+    per = run_estimate.SECONDS_PER_CUBE_PAIR[(kind, run_estimate.default_precision(kind))]
     # A 64³ cube costs 8× a 32³ one (the paper: 400 ms vs 50 ms per cube and pair).
     seconds = cubes * n_pairs * per * (cube_size / 32) ** 3
     # Candidate voxels: a band a few voxels thick around surfaces as large as the box's faces.

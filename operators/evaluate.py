@@ -12,7 +12,6 @@ import json
 import os
 import subprocess
 import tempfile
-import time
 
 import bpy
 import numpy as np
@@ -97,10 +96,15 @@ def evaluate(obj, reference, python: str, folder: str | None = None) -> dict:
     M = np.array(obj.matrix_world, dtype=np.float64)
     pts = pts @ M[:3, :3].T + M[:3, 3]
     ref = sample_surface(reference, voxel / 2)
-    if folder is None:
-        base = obj.get(result_object.JOB_KEY) or tempfile.gettempdir()
-        folder = os.path.join(base if os.path.isdir(base) else tempfile.gettempdir(), f"eval_{time.strftime('%H%M%S')}")
+    if folder is None:  # a scratch folder of this evaluation alone, removed when it ends
+        with tempfile.TemporaryDirectory(prefix="surfacenet_eval_") as scratch:
+            return _evaluate_in(obj, pts, ref, voxel, python, scratch)
     os.makedirs(folder, exist_ok=True)
+    return _evaluate_in(obj, pts, ref, voxel, python, folder)
+
+
+def _evaluate_in(obj, pts, ref, voxel: float, python: str, folder: str) -> dict:
+    """evaluate's backend call and colouring, its files in folder."""
     np.save(os.path.join(folder, "points.npy"), pts)
     np.save(os.path.join(folder, "reference.npy"), ref)
     try:

@@ -16,6 +16,7 @@ import bpy
 from bpy.props import EnumProperty, StringProperty
 
 from ..surfacenet_addon import backend_install
+from ..surfacenet_addon.cache_folders import clean_old_jobs_once, user_cache_dir
 from . import install_backend, worker_run
 
 #: The extension's package (bl_ext.<repo>.surfacenet), which names its preferences.
@@ -42,7 +43,9 @@ class BackendConfig:
     """Weights file; None means the shipped weights."""
 
     def resolved_cache_dir(self) -> str:
-        return self.cache_dir or default_cache_dir()
+        folder = self.cache_dir or default_cache_dir()
+        clean_old_jobs_once(folder)  # cache_folders.py: old job folders go
+        return folder
 
 
 def extension_user_dir() -> str:
@@ -68,9 +71,7 @@ def default_cache_dir() -> str:
     try:
         return bpy.utils.extension_path_user(ADDON_PACKAGE, path="cache", create=True)
     except (ValueError, RuntimeError, TypeError, KeyError, AttributeError):
-        path = os.path.join(tempfile.gettempdir(), "surfacenet_cache")
-        os.makedirs(path, exist_ok=True)
-        return path
+        return user_cache_dir()  # this user's own, not one /tmp folder shared by all
 
 
 def get_preferences(context=None):

@@ -3,13 +3,17 @@
 `python -m surfacenet_addon.worker JOB_DIR` prints one JSON event per line (see
 docs/ARCHITECTURE.md). A thread reads them into a queue so Blender's UI never waits on the
 pipe; the modal operator polls the queue from a timer, batch mode blocks on it. The worker
-runs in its own process group so that cancelling ends it and any children it started.
+runs in its own process group so that cancelling ends it and any children it started;
+since a signal to this process does not reach it there, `wait` turns a SIGTERM into the
+KeyboardInterrupt a Ctrl+C gives (callers cancel the run on it), and a worker killed
+unfinished has its job folder removed. The worker itself stops when this process goes away.
 """
 from __future__ import annotations
 
 import json
 import os
 import queue
+import shutil
 import signal
 import subprocess
 import sys
@@ -159,11 +163,14 @@ class WorkerRun:
         return ev
 
     def wait(self, on_event=None, poll_s: float = 0.5) -> "Outcome":
-        """Block until the worker ends; on_event(run, ev) sees every event."""
-        while not self.finished:
-            ev = self.wait_event(poll_s)
-            if ev is not None and on_event is not None:
-                on_event(self, ev)
+        """Block until the worker ends; on_event(run, ev) sees every event. A SIGTERM to this
+        process meanwhile raises KeyboardInterrupt, as Ctrl+C does (kill, timeout and job
+        schedulers send SIGTERM): the caller cancels the run on it, as on Ctrl+C."""
+        with _sigterm_as_interrupt():
+            while not self.finished:
+                ev = self.wait_event(poll_s)
+                if ev is not None and on_event is not None:
+                    on_event(self, ev)
         return self.outcome()
 
     def _handle(self, ev: dict) -> None:
@@ -232,13 +239,18 @@ class WorkerRun:
             pass
 
     def kill_now(self) -> None:
-        """End the worker and its children at once (Blender quitting, add-on disabled)."""
+        """End the worker and its children at once (Blender quitting, add-on disabled, a second
+        interrupt); the job folder of a run killed unfinished holds nothing of use: removed."""
         if self.proc is not None and self.proc.poll() is None:
             self._signal(signal.SIGKILL if hasattr(signal, "SIGKILL") else signal.SIGTERM)
             try:
                 self.proc.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 pass
+            else:
+                if self._log is not None:
+                    self._log.close()
+                shutil.rmtree(self.job_dir, ignore_errors=True)
         _ACTIVE.discard(self)
 
     # ---------------------------------------------------------------- result
@@ -304,6 +316,27 @@ class WorkerRun:
         if tail:
             msg += " Last output: " + tail.splitlines()[-1][:300]
         return msg + f" Log: {self.log_path}"
+
+
+class _sigterm_as_interrupt:
+    """While active (main thread only), SIGTERM raises KeyboardInterrupt."""
+
+    def __enter__(self):
+        self.old = None
+        if threading.current_thread() is threading.main_thread():
+            def on_term(signum, frame):
+                raise KeyboardInterrupt
+
+            try:
+                self.old = signal.signal(signal.SIGTERM, on_term)
+            except (ValueError, OSError):
+                self.old = None
+        return self
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
+        return False
 
 
 def _missing_module(text: str) -> str | None:

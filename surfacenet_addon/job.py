@@ -121,34 +121,103 @@ class Job:
         os.replace(tmp, path)
 
 
+_TYPE_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "a list",
+               dict: "an object"}
+
+
+def _field(d: dict, key: str, kind, default=None, nullable: bool = False):
+    """d[key] (default when absent) checked to be of `kind`; InputError naming the field
+    otherwise, so that a hand-edited job is a bad job, not an internal error."""
+    v = d.get(key, default)
+    if v is None and (nullable or default is None):
+        return v
+    number = isinstance(v, (int, float)) and not isinstance(v, bool) and v == v and abs(v) != float("inf")
+    if kind is float:
+        ok = number
+    elif kind is int:
+        ok = number and float(v) == int(v)
+    else:
+        ok = isinstance(v, kind)
+    if not ok:
+        raise InputError(f"job file field {key!r} must be {_TYPE_NAMES[kind]}"
+                         f"{' or null' if nullable else ''}, got {json.dumps(v)[:80]}")
+    return kind(v) if kind in (int, float) else v
+
+
+def _numbers(d: dict, key: str, n: int) -> list:
+    v = d.get(key)
+    if not (isinstance(v, list) and len(v) == n and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                         for x in v)):
+        raise InputError(f"job file field {key!r} must be a list of {n} numbers, got {json.dumps(v)[:80]}")
+    return v
+
+
+def _camera(c, i: int) -> Camera:
+    if not isinstance(c, dict):
+        raise InputError(f"job file field 'cameras[{i}]' must be an object, got {json.dumps(c)[:80]}")
+    name = c.get("name", f"#{i}")
+    for key, shape in (("K", (3, 3)), ("R", (3, 3)), ("t", (3,))):
+        try:
+            ok = np.asarray(c[key], dtype=np.float64).shape == shape
+        except KeyError:
+            raise InputError(f"job file field 'cameras[{i}]' ({name!r}) has no {key!r}") from None
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise InputError(f"job file field 'cameras[{i}].{key}' ({name!r}) must be a "
+                             f"{'×'.join(map(str, shape))} array of numbers")
+    for key, kind in (("name", str), ("width", int), ("height", int), ("image", str)):
+        try:
+            _field(c, key, kind, "" if key == "image" else None)
+        except InputError as e:
+            raise InputError(str(e).replace(f"field {key!r}", f"field 'cameras[{i}].{key}' ({name!r})")) from None
+    return Camera.from_json(c)
+
+
 def job_from_json(d: dict, base_dir: str) -> Job:
-    """Parse a job dict; relative image paths resolve against base_dir."""
+    """Parse a job dict; relative image paths resolve against base_dir. A field of the wrong
+    type is an InputError that names it."""
+    if not isinstance(d, dict):
+        raise InputError(f"job file must hold a JSON object, got {type(d).__name__}")
     if d.get("version") != JOB_VERSION:
         raise InputError(f"job file version {d.get('version')!r} is not supported (expected {JOB_VERSION})")
     for key in ("cameras", "bbox", "voxel_size"):
         if key not in d:
             raise InputError(f"job file has no {key!r}")
+    if not isinstance(d["cameras"], list):
+        raise InputError(f"job file field 'cameras' must be a list, got {json.dumps(d['cameras'])[:80]}")
+    _numbers(d, "bbox", 6)
+    _field(d, "voxel_size", float)
     cams = []
-    for c in d["cameras"]:
-        cam = Camera.from_json(c)
+    for i, c in enumerate(d["cameras"]):
+        cam = _camera(c, i)
         if cam.image_path and not os.path.isabs(cam.image_path):
             cam.image_path = os.path.normpath(os.path.join(base_dir, cam.image_path))
         cams.append(cam)
-    views = d.get("views")
+    views = _field(d, "views", list, nullable=True)
+    if views and not all(isinstance(v, str) for v in views):
+        raise InputError("job file field 'views' must be a list of view names")
     if views:
         missing = set(views) - {c.name for c in cams}
         if missing:
             raise InputError(f"views not in the job: {', '.join(sorted(missing))}")
         cams = [c for c in cams if c.name in set(views)]
     params = Params(
-        tau=float(d.get("tau", 0.7)),
-        gamma=float(d.get("gamma", 0.8)),
-        beta=None if d.get("beta") is None else float(d["beta"]),
-        nv=int(d.get("nv", 5)),
-        subvoxel=bool(d.get("subvoxel", True)),
+        tau=_field(d, "tau", float, 0.7),
+        gamma=_field(d, "gamma", float, 0.8),
+        beta=_field(d, "beta", float, nullable=True),
+        nv=_field(d, "nv", int, 5),
+        subvoxel=_field(d, "subvoxel", bool, True),
     )
     outputs = {"ply": "points.ply", "cache": "result.npz", "report": "report.json"}
-    outputs.update(d.get("outputs") or {})
+    given = _field(d, "outputs", dict, nullable=True) or {}
+    for k, v in given.items():
+        if not isinstance(v, str):
+            raise InputError(f"job file field 'outputs.{k}' must be a path (a string), got {json.dumps(v)[:80]}")
+    outputs.update(given)
+    for key, kind in (("cube_size", int), ("device", str), ("visibility_pass", bool), ("up", str)):
+        _field(d, key, kind)
+    _field(d, "weights", str, nullable=True)
     return Job(
         cameras=cams,
         bbox=d["bbox"],

@@ -35,6 +35,7 @@ from .runtime import choose_runtime, set_threads
 from .surface_extraction import extract_surface
 from .pair_weighting import PairPlan, plan_job_pairs
 from .ply import write_ply
+from .output_paths import write_set
 from .view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
 from .visibility import visibility_pairs
 from .volume import core_mask, cube_margin, make_grid, tile_cubes
@@ -234,12 +235,14 @@ def plan_cubes(job: Job, rule: PairRule):
     # Chunked: only the seen cubes' pairs and each view's best coverage outlive a chunk.
     best_cov = np.zeros(len(job.cameras))
     kept = []
+    two_see = False  # some cube is seen by two views: no pair then means the angle limit
     for a in range(0, len(origins), PLAN_CHUNK):
         o = origins[a : a + PLAN_CHUNK]
         pts = cube_test_points(o, grid.origin, grid.voxel_size, s)
         cov = view_coverage(pts, K, R, t, sizes)
         ang = pair_angles(pts[:, -1], cam_centers)
         np.maximum(best_cov, cov.max(0), out=best_cov)
+        two_see = two_see or bool(((cov >= rule.min_coverage).sum(1) >= 2).any())
         p, w, _ = select_pairs(cov, ang, nv, rule)
         seen = w.sum(1) > 0
         kept.append((o[seen], p[seen], w[seen]))
@@ -254,6 +257,10 @@ def plan_cubes(job: Job, rule: PairRule):
                 "" if len(blind) > 1 else "es", "them" if len(blind) > 1 else "it"
             )
         )
+    if not n_seen and two_see:
+        raise InputError(f"no view pair qualifies: the cameras that see the same part of the volume are all less "
+                         f"than {rule.min_angle:g}° or more than {rule.max_angle:g}° apart as seen from it (the pair "
+                         "angle limit); add photos taken in between")
     if not n_seen:
         raise InputError("no two cameras see a common part of the volume (fewer than two usable views)")
     counts = {"cubes_in_volume": int(len(origins)), "cubes_unseen": int(len(origins) - n_seen)}
@@ -616,16 +623,15 @@ def _map_in_order(fn, items, n_workers, cancel):
 
 
 def write_outputs(job: Job, rec: Reconstruction) -> dict:
-    """Write PLY, cache and report atomically; returns their absolute paths."""
+    """Write PLY, cache and report as one set (output_paths.write_set: all or none, nothing on
+    an interrupt); returns their absolute paths."""
     t0 = time.perf_counter()
     paths = {k: os.path.abspath(job.output_path(k)) for k in ("ply", "cache", "report")}
-    for p in paths.values():
-        os.makedirs(os.path.dirname(p), exist_ok=True)
-    write_ply(paths["ply"], rec.surface.points, rec.surface.colors)
-    save_cache(rec.cache, paths["cache"])
-    rec.report["seconds"]["write"] = round(time.perf_counter() - t0, 3)
-    tmp = paths["report"] + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(rec.report, f, indent=1, default=float)
-    os.replace(tmp, paths["report"])
-    return paths
+
+    def write_report(path):
+        rec.report["seconds"]["write"] = round(time.perf_counter() - t0, 3)
+        with open(path, "w") as f:
+            json.dump(rec.report, f, indent=1, default=float)
+
+    return write_set(paths, {"ply": lambda p: write_ply(p, rec.surface.points, rec.surface.colors),
+                             "cache": lambda p: save_cache(rec.cache, p), "report": write_report})

@@ -121,7 +121,9 @@ def test_estimate(addon):
     e = est.estimate((1.0, 1.0, 0.5), 0.01, 32, 5)
     assert e.grid == (100, 100, 50) and e.voxels == 500_000
     assert e.cubes == 4 * 4 * 2  # cores of 26 voxels
-    assert e.seconds == pytest.approx(32 * 5 * 0.04)
+    re = addon.surfacenet_addon.run_estimate  # the CLI's table, for this machine's CPU
+    kind = re.cpu_kind()
+    assert e.seconds == pytest.approx(32 * 5 * re.SECONDS_PER_CUBE_PAIR[(kind, re.default_precision(kind))])
     assert est.estimate((1, 1, 1), 0.01, 64, 5).cubes == 2 * 2 * 2
     assert est.estimate((1, 1, 1), 1e-4, 32, 5).too_large
 

@@ -1,0 +1,116 @@
+"""What a run will cost, printed before it starts (CLI and batch), for the processor in use.
+
+The network's time is cubes × view pairs × seconds per (32³ cube, pair) for the device
+type and precision, taken from SECONDS_PER_CUBE_PAIR. The figures are upper bounds: early
+rejection drops most cubes of empty space, and the visibility pass's second run recomputes
+only the cubes that hold first-run points. Standard library only (Blender imports it).
+"""
+from __future__ import annotations
+
+import math
+import os
+
+#: Seconds per 32³ cube and view pair of the optimised SurfaceNet at the shipped width
+#: (inference.optimise), by (device type, precision). A 64³ cube costs 8×.
+#: - ("cpu-avx2", "fp32"): measured on the 2-core AMD EPYC (AVX2 + FMA, no AVX-512) of
+#:   2026-12-17, batch 4, 2 threads: see docs/SAFETY.md, "Time estimate".
+#: - ("cpu-amx", "bf16"): docs/BENCHMARKS.md, 30.6 ms per pair (batch 8, 2 cores with AMX).
+#: - ("cpu-amx", "fp32"): NOTES, fp32 forward ≈ 230 ms at the paper's width; the shipped
+#:   width is half of it, so about a third of the FLOPs.
+#: - ("cpu-avx2", "bf16"): bf16 is emulated without AVX-512-BF16/AMX (NOTES: one conv3d
+#:   200× slower than fp32): an estimate, which says so.
+#: - ("cuda", *): the paper's 50 ms per 32³ cube and pair on a Titan X at full width, scaled
+#:   down for a current GPU: not measured here.
+SECONDS_PER_CUBE_PAIR = {
+    ("cpu-avx2", "fp32"): 0.14,
+    ("cpu-avx2", "bf16"): 20.0,
+    ("cpu-amx", "bf16"): 0.031,
+    ("cpu-amx", "fp32"): 0.08,
+    ("cuda", "fp32"): 0.01,
+    ("cuda", "bf16"): 0.005,
+    ("cuda", "fp16"): 0.005,
+}
+
+
+def cpu_kind(cpuinfo: str = "/proc/cpuinfo") -> str:
+    """'cpu-amx' when the CPU has AMX-BF16 (or AVX-512-BF16), else 'cpu-avx2'."""
+    try:
+        with open(cpuinfo) as f:
+            text = f.read(200_000)
+    except OSError:
+        return "cpu-avx2"
+    flags = set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags.update(line.split(":", 1)[1].split())
+            break
+    return "cpu-amx" if {"amx_bf16", "avx512_bf16"} & flags else "cpu-avx2"
+
+
+def device_kind(device: str) -> str:
+    """The table's device type for a device string (auto means the CPU unless CUDA is named:
+    the caller that knows a GPU is there passes 'cuda')."""
+    return "cuda" if str(device).startswith("cuda") else cpu_kind()
+
+
+def default_precision(kind: str) -> str:
+    """The precision 'auto' is expected to choose on a device type."""
+    return {"cpu-amx": "bf16", "cpu-avx2": "fp32"}.get(kind, "bf16")
+
+
+def grid_and_cubes(bbox, voxel_size: float, cube_size: int = 32) -> tuple[tuple[int, int, int], int]:
+    """(voxels along x, y, z) of the grid and the number of cubes that tile it."""
+    ext = [float(bbox[i + 3]) - float(bbox[i]) for i in range(3)]
+    grid = tuple(max(1, math.ceil(e / voxel_size - 1e-9)) for e in ext)
+    margin = max(1, (3 * cube_size) // 32)
+    core = cube_size - 2 * margin
+    cubes = 1
+    for n in grid:
+        cubes *= math.ceil(n / core)
+    return grid, cubes  # type: ignore[return-value]
+
+
+def network_seconds(cubes: int, pairs_per_cube: int, kind: str, precision: str, cube_size: int = 32) -> float:
+    """Upper bound on the network's time: every cube with pairs_per_cube pairs."""
+    per = SECONDS_PER_CUBE_PAIR.get((kind, precision))
+    if per is None:
+        per = SECONDS_PER_CUBE_PAIR.get((kind, default_precision(kind)), SECONDS_PER_CUBE_PAIR[("cpu-avx2", "fp32")])
+    return cubes * pairs_per_cube * per * (cube_size / 32) ** 3
+
+
+def memory_bytes(grid, n_pairs: int, image_pixels: int, cube_size: int = 32) -> int:
+    """Rough peak memory: interpreter and network, the images as float, and the candidate
+    voxels of surfaces as large as the box's faces (a few voxels thick)."""
+    nx, ny, nz = grid
+    candidates = min(nx * ny * nz, 6 * (nx * ny + ny * nz + nx * nz))
+    network = 8 * cube_size**3 * 420 * 4
+    return int(600 * 2**20 + network + image_pixels * 3 * 4 + 3 * candidates * (20 + 10 * n_pairs))
+
+
+def format_seconds(s: float) -> str:
+    if s < 90:
+        return f"{s:.0f} s"
+    if s < 90 * 60:
+        return f"{s / 60:.0f} min"
+    return f"{s / 3600:.1f} h"
+
+
+def format_bytes(b: float) -> str:
+    return f"{b / 2**20:.0f} MiB" if b < 2**30 else f"{b / 2**30:.1f} GiB"
+
+
+def describe(bbox, voxel_size: float, cube_size: int, nv: int, first_pass_nv: int | None, visibility_pass: bool,
+             device: str, precision: str, image_pixels: int) -> str:
+    """One line for the user: grid, cubes, the time bound and the memory, for this device."""
+    grid, cubes = grid_and_cubes(bbox, voxel_size, cube_size)
+    kind = device_kind(device)
+    prec = default_precision(kind) if precision == "auto" else precision
+    pairs = nv + (min(first_pass_nv or nv, nv) if visibility_pass else 0)
+    secs = network_seconds(cubes, pairs, kind, prec, cube_size)
+    runs = "two runs, " if visibility_pass else ""
+    line = (f"estimate: {grid[0]}×{grid[1]}×{grid[2]} voxels, {cubes:,} cubes of {cube_size}³; network at most "
+            f"{format_seconds(secs)} ({runs}{pairs} pairs per cube, {prec} on {kind}; early rejection usually "
+            f"skips most of the empty cubes), memory about {format_bytes(memory_bytes(grid, nv, image_pixels, cube_size))}")
+    if (kind, prec) == ("cpu-avx2", "bf16"):
+        line += "; bf16 is emulated on this CPU (no AVX-512-BF16 or AMX): use fp32"
+    return line
