@@ -125,7 +125,8 @@ def test_batch_end_to_end(rendered, addon, tmp_path):
     out_ply, out_blend = tmp_path / "points.ply", tmp_path / "result.blend"
     cmd = [sys.executable, os.path.join(ROOT, "batch_reconstruct.py"), "--blend", blend, "--voxel-size", "0.05",
            "--nv", "2", "--tau", "0.5", "--gamma", "0", "--no-subvoxel", "--device", "cpu", "--backend-python", BACKEND_PYTHON,
-           "--cache-dir", str(tmp_path / "cache"), "--out", str(out_ply), "--save", str(out_blend)]
+           "--cache-dir", str(tmp_path / "cache"), "--out", str(out_ply), "--save", str(out_blend),
+           "--mesh", str(tmp_path / "mesh.ply")]
     if weights:
         cmd += ["--weights", weights]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
@@ -142,6 +143,13 @@ def test_batch_end_to_end(rendered, addon, tmp_path):
     cache = import_module(addon.__name__ + ".surfacenet_addon.result_cache").load_cache(res[0]["surfacenet_cache"])
     lattice = (pts - cache.origin) / cache.voxel_size
     assert np.abs(lattice - np.round(lattice)).max() < 1e-3
+    # --mesh: the result's mesh object, saved with it, and its PLY (vertices at cell centres)
+    mobj = addon.operators.result_object.mesh_object_of(res[0])
+    assert res[0].surfacenet.use_mesh and mobj is not None and len(mobj.data.polygons) > 0
+    verts, _cols, _n = import_module(addon.__name__ + ".surfacenet_addon.ply").read_ply(str(tmp_path / "mesh.ply"))
+    assert len(verts) == len(mobj.data.vertices) and "triangles" in p.stderr
+    cells = (verts - cache.origin) / cache.voxel_size
+    assert np.abs(cells - np.floor(cells) - 0.5).max() < 1e-3
 
 
 def test_batch_failure_exit_code(rendered, tmp_path):
