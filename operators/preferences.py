@@ -9,7 +9,6 @@ makes one in the extension's user folder; any other Python with those packages w
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 
 import bpy
@@ -50,13 +49,12 @@ class BackendConfig:
 
 def extension_user_dir() -> str:
     """The extension's own user folder (…/extensions/.user/<repo>/surfacenet), created if
-    needed; a temp folder when the add-on is not loaded as an extension."""
+    needed; Blender's user config folder (…/config/surfacenet) when the add-on is not loaded
+    as an extension: never a shared temp folder, since the backend found there is run."""
     try:
         return bpy.utils.extension_path_user(ADDON_PACKAGE, create=True)
     except (ValueError, RuntimeError, TypeError, KeyError, AttributeError):
-        path = os.path.join(tempfile.gettempdir(), "surfacenet_user")
-        os.makedirs(path, exist_ok=True)
-        return path
+        return bpy.utils.user_resource("CONFIG", path="surfacenet", create=True)
 
 
 def installed_backend_python() -> str:
