@@ -7,7 +7,9 @@ The scene is read exactly as the Reconstruct button reads it (cameras with their
 images, the Volume object); the worker runs in a subprocess and this script waits for it
 in a blocking loop, since Blender's timers never fire while a script holds the main thread.
 Progress goes to stderr. Exit codes: 0 done, 2 bad input or a backend failure (the message
-says which), 3 cancelled (Ctrl+C), 1 an internal error.
+says which), 3 cancelled (Ctrl+C, SIGTERM or SIGHUP: the worker is stopped and its job folder
+removed), 1 an internal error. The outputs (--out, --mesh, --save) are checked before the run
+(surfacenet_addon/output_paths.py): never an input of the run, a link, a folder or a device.
 
 Options --tau, --gamma, --beta/--adaptive, --nv, --[no-]subvoxel, --voxel-size, --cube-size
 override the scene's SurfaceNet settings; --out writes the points as PLY, --mesh PATH builds
@@ -20,6 +22,7 @@ import argparse
 import importlib
 import importlib.util
 import os
+import signal
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -70,8 +73,15 @@ def parse_args(args: list[str]) -> argparse.Namespace:
     p.add_argument("--save", help="save the .blend with the result object to this path")
     p.add_argument("--quiet", action="store_true", help="no progress, only warnings and the result")
     a = p.parse_args(args)
-    if a.voxel_size is not None and not a.voxel_size > 0:
-        p.error("--voxel-size must be positive")
+    for name, value, ok, allowed in (
+        ("--voxel-size", a.voxel_size, lambda v: v > 0, "> 0"),
+        ("--tau", a.tau, lambda v: 0 < v < 1, "in (0, 1)"),
+        ("--gamma", a.gamma, lambda v: 0 <= v <= 1, "in [0, 1]"),
+        ("--beta", a.beta, lambda v: v >= 0, "≥ 0"),
+        ("--nv", a.nv, lambda v: v >= 1, "≥ 1"),
+    ):
+        if value is not None and not (value == value and ok(value)):
+            p.error(f"{name} must be {allowed}, got {value:g}")
     return a
 
 
@@ -159,6 +169,10 @@ def run(args: argparse.Namespace) -> int:
 
     layer = bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
     selected = [o for o in scene.objects if o.select_get(view_layer=layer)]
+    try:
+        outs = check_outputs(addon, scene, opts, cfg, selected, args)
+    except errors.SurfaceNetError as e:
+        return fail(str(e), EXIT_USER)
     printer = rc.ProgressPrinter(quiet=args.quiet)
     try:
         obj, prepared, outcome = rc.run_blocking(scene, opts, cfg, selected, printer, layer)
@@ -172,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
     sys.stderr.write(f"batch_reconstruct: {obj.name}: {n:,} points (job {prepared.job_dir})\n")
     if args.out:
         try:
-            addon.operators.export.export_ply(obj, os.path.abspath(args.out))
+            addon.operators.export.export_ply(obj, outs["ply"])
         except OSError as e:
             return fail(f"cannot write {args.out}: {e.strerror or e}", EXIT_USER)
         sys.stderr.write(f"batch_reconstruct: wrote {args.out}\n")
@@ -181,24 +195,56 @@ def run(args: argparse.Namespace) -> int:
             mesh = addon.operators.live.refresh_mesh(obj)
             with addon.operators.live.suspended():
                 obj.surfacenet.use_mesh = True
-            path = os.path.abspath(args.mesh)
-            os.makedirs(os.path.dirname(path), exist_ok=True)
-            addon.surfacenet_addon.ply.write_mesh_ply(path, mesh.vertices, mesh.faces, mesh.colors)
+            os.makedirs(os.path.dirname(outs["mesh"]), exist_ok=True)
+            addon.surfacenet_addon.ply.write_mesh_ply(outs["mesh"], mesh.vertices, mesh.faces, mesh.colors)
         except errors.SurfaceNetError as e:
             return fail(str(e), EXIT_USER)
         except OSError as e:
             return fail(f"cannot write {args.mesh}: {e.strerror or e}", EXIT_USER)
         sys.stderr.write(f"batch_reconstruct: {len(mesh):,} triangles, wrote {args.mesh}\n")
     if args.save:
-        path = os.path.abspath(args.save)
+        path = outs["blend"]
         os.makedirs(os.path.dirname(path), exist_ok=True)
         bpy.ops.wm.save_as_mainfile(filepath=path, copy=False)
         sys.stderr.write(f"batch_reconstruct: saved {args.save}\n")
     return EXIT_OK
 
 
+def check_outputs(addon, scene, opts, cfg, selected, args) -> dict:
+    """The outputs' absolute paths, refused before the run when one is an input (the .blend,
+    a photo, the weights), a link, a folder, a device or not writable; prints the run's
+    time and memory estimate for the processor in use (unless --quiet)."""
+    import bpy
+
+    rc = addon.operators.reconstruct
+    cams, bbox, _name, _e, _unseen = rc.check_scene(scene, opts, selected)
+    inputs = [bpy.data.filepath, args.blend and os.path.abspath(args.blend), cfg.weights,
+              *(c.image_path for c in cams if c.image_path),
+              *(bpy.path.abspath(im.filepath) for im in bpy.data.images if im.filepath)]
+    wanted = {k: v for k, v in (("ply", args.out), ("mesh", args.mesh), ("blend", args.save)) if v}
+    output_paths = importlib.import_module(addon.__name__ + ".surfacenet_addon.output_paths")
+    outs = output_paths.check_outputs(wanted, inputs, {"ply": "--out", "mesh": "--mesh", "blend": "--save"})
+    if not args.quiet:
+        est = importlib.import_module(addon.__name__ + ".surfacenet_addon.run_estimate")
+        pixels = sum(c.width * c.height for c in cams)
+        sys.stderr.write("batch_reconstruct: " + est.describe(bbox, opts.voxel_size, opts.cube_size, opts.params.nv,
+                                                               None, opts.visibility_pass, cfg.device, "auto",
+                                                               pixels) + "\n")
+    return outs
+
+
+def _interrupt(signum, frame):
+    """SIGTERM (kill, timeout, schedulers) and SIGHUP (the terminal closed) stop the run as
+    Ctrl+C does: the worker is cancelled and waited for, its job folder removed."""
+    signal.signal(signum, signal.SIG_DFL)  # a second one ends this process at once
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(script_args(sys.argv if argv is None else argv))
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None:
+            signal.signal(sig, _interrupt)
     try:
         return run(args)
     except KeyboardInterrupt:

@@ -4,7 +4,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 import time
 
 from .errors import Cancelled, SurfaceNetError
@@ -33,37 +35,101 @@ def _progress_bar(stream=sys.stderr):
     return show
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows each option's default, except where there is none or the help says it already."""
+
+    def _get_help_string(self, action):
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
+def _number(kind, name, lo=None, hi=None, lo_open=False, hi_open=False):
+    """An argparse type: a `kind` (int or float) in [lo, hi] (open where said), or an error
+    that names the option and the allowed range."""
+    lo_s = "" if lo is None else ("(" if lo_open else "[") + f"{lo:g}"
+    hi_s = "" if hi is None else f"{hi:g}" + (")" if hi_open else "]")
+    if lo is not None and hi is not None:
+        allowed = f"in {lo_s}, {hi_s}"
+    elif lo is not None:
+        allowed = f"{'>' if lo_open else '≥'} {lo:g}"
+    elif hi is not None:
+        allowed = f"{'<' if hi_open else '≤'} {hi:g}"
+    else:
+        allowed = "finite"
+
+    def parse(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be {'an integer' if kind is int else 'a number'} "
+                                             f"{allowed}, got {text!r}") from None
+        if v != v or (lo is not None and (v < lo or (lo_open and v == lo))) or \
+                (hi is not None and (v > hi or (hi_open and v == hi))) or v in (float("inf"), float("-inf")):
+            raise argparse.ArgumentTypeError(f"{name} must be {allowed}, got {text}")
+        return v
+
+    parse.__name__ = kind.__name__  # argparse's "invalid <name> value" fallback
+    return parse
+
+
+def _device(text):
+    if text in ("auto", "cpu", "cuda", "mps") or (text.startswith("cuda:") and text[5:].isdigit()):
+        return text
+    raise argparse.ArgumentTypeError(f"--device must be auto, cpu, cuda, cuda:N or mps, got {text!r}")
+
+
+def _shard(text):
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--shard must look like I/N (e.g. 0/4), got {text!r}") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise argparse.ArgumentTypeError(f"--shard I/N needs N ≥ 1 and 0 ≤ I < N, got {text}")
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .job import UP_CHOICES
 
     p = argparse.ArgumentParser(prog="python -m surfacenet_addon", description="SurfaceNet multi-view stereo")
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("reconstruct", help="reconstruct points from calibrated views")
+    r = sub.add_parser("reconstruct", help="reconstruct points from calibrated views", formatter_class=_HelpFormatter)
     r.add_argument("dataset", help="par / transforms / job file, or a DTU or Strecha folder")
     r.add_argument("--format", choices=["middlebury", "dtu", "nerf", "strecha", "colmap", "json"], default=None,
                    help="dataset format (guessed when left out)")
-    r.add_argument("--bbox", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
-                   help="volume (default: the dataset's own box, if it has one)")
-    r.add_argument("--voxel-size", type=float, help="voxel edge in scene units")
+    r.add_argument("--bbox", nargs=6, type=_number(float, "--bbox"), metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="volume: its min and max corners, in the dataset's world units (the cameras' units: "
+                        "mm for DTU, m for most others; default: the dataset's own box, if it has one)")
+    r.add_argument("--voxel-size", type=_number(float, "--voxel-size", 0, lo_open=True),
+                   help="voxel edge in the dataset's world units (> 0; default: the dataset's suggested size)")
     r.add_argument("--out", default="points.ply", help="output PLY")
     r.add_argument("--cache", help="result cache (default: next to --out, .npz)")
     r.add_argument("--mesh", help="also write a triangle mesh of the surface here (PLY; surface_mesh.py)")
     r.add_argument("--report", help="write the run's summary as JSON here")
-    r.add_argument("--cube-size", type=int, default=32)
-    r.add_argument("--tau", type=float, default=0.7)
-    r.add_argument("--gamma", type=float, default=0.8)
-    r.add_argument("--beta", type=float, default=None, help="adaptive threshold trade-off (enables it)")
+    r.add_argument("--cube-size", type=int, default=32, choices=(32, 64),
+                   help="edge of the cubes the network sees, in voxels (the shipped weights were trained on 32)")
+    r.add_argument("--tau", type=_number(float, "--tau", 0, 1, True, True), default=0.7,
+                   help="probability threshold τ, in (0, 1)")
+    r.add_argument("--gamma", type=_number(float, "--gamma", 0, 1), default=0.8,
+                   help="ray-pooling vote ratio γ, in [0, 1] (0: no thinning)")
+    r.add_argument("--beta", type=_number(float, "--beta", 0), default=None,
+                   help="adaptive threshold trade-off β ≥ 0 (enables it)")
     r.add_argument("--adaptive", action="store_true", help="adaptive threshold with beta = 6")
-    r.add_argument("--nv", type=int, default=5, help="view pairs per cube")
+    r.add_argument("--nv", type=_number(int, "--nv", 1), default=5,
+                   help="view pairs per cube (≥ 1; more than the views allow is lowered to what exists)")
     r.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=True,
                    help="points at sub-voxel positions (the probability-weighted centre of each point's 3×3×3 "
                         "neighbourhood); --no-subvoxel gives voxel centres")
-    r.add_argument("--device", default="auto")
-    r.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"])
+    r.add_argument("--device", type=_device, default="auto",
+                   help="where the network runs: auto (a GPU if there is one), cpu, cuda, cuda:N or mps")
+    r.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
+                   help="the network's number format (auto: the fastest exact one the device has; fp16: GPUs only)")
     r.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
     r.add_argument("--views", default=None, help="comma-separated view names to use")
-    r.add_argument("--threads", type=int, default=None)
+    r.add_argument("--threads", type=_number(int, "--threads", 1), default=None,
+                   help="CPU threads for the network (≥ 1; default: all cores)")
     r.add_argument("--method", default="surfacenet", choices=["surfacenet", "photo-consistency"],
                    help="photo-consistency: the classical baseline, for comparisons")
     r.add_argument("--pairs", default="learned", choices=["learned", "geometric"],
@@ -74,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, default=None,
                    help="run twice: the second pass takes each cube's pairs from the views that see the first pass's "
                         "points (more complete, 1.4–1.7× the time). On by default, off on a shard")
-    r.add_argument("--first-pass-nv", type=int, default=None, metavar="N",
+    r.add_argument("--first-pass-nv", type=_number(int, "--first-pass-nv", 1), default=None, metavar="N",
                    help="view pairs per cube in the visibility pass's first run (default: --nv); fewer is faster "
                         "(2: about 25 %% less time) but leaves more stray points in a loose box")
     r.add_argument("--up", default="auto", choices=["auto", *UP_CHOICES],
@@ -83,38 +149,115 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--full-resolution", action="store_true",
                    help="keep every photo at full size, even where a voxel spans more pixels than the network was trained on")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--shard", default="0/1", metavar="I/N",
+    r.add_argument("--shard", type=_shard, default="0/1", metavar="I/N",
                    help="compute only shard I of N (0-based); join the parts with 'merge'")
 
-    m = sub.add_parser("merge", help="join the caches of a sharded run and extract the points")
+    m = sub.add_parser("merge", help="join the caches of a sharded run and extract the points",
+                       formatter_class=_HelpFormatter)
     m.add_argument("parts", nargs="+", help="the N shard caches (.npz)")
-    m.add_argument("--out", default="points.ply")
+    m.add_argument("--out", default="points.ply", help="output PLY (missing folders are created)")
     m.add_argument("--cache", help="merged cache (default: next to --out, .npz)")
     m.add_argument("--mesh", help="also write a triangle mesh of the surface here (PLY; surface_mesh.py)")
-    m.add_argument("--tau", type=float, default=0.7)
-    m.add_argument("--gamma", type=float, default=0.8)
-    m.add_argument("--beta", type=float, default=None)
-    m.add_argument("--adaptive", action="store_true")
-    m.add_argument("--nv", type=int, default=None, help="view pairs to fuse (default: all the cache has)")
+    m.add_argument("--tau", type=_number(float, "--tau", 0, 1, True, True), default=0.7,
+                   help="probability threshold τ, in (0, 1)")
+    m.add_argument("--gamma", type=_number(float, "--gamma", 0, 1), default=0.8,
+                   help="ray-pooling vote ratio γ, in [0, 1] (0: no thinning)")
+    m.add_argument("--beta", type=_number(float, "--beta", 0), default=None,
+                   help="adaptive threshold trade-off β ≥ 0 (enables it)")
+    m.add_argument("--adaptive", action="store_true", help="adaptive threshold with β = 6")
+    m.add_argument("--nv", type=_number(int, "--nv", 1), default=None,
+                   help="view pairs to fuse (default: all the cache has)")
     m.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=True,
                    help="points at sub-voxel positions (default) or voxel centres")
 
-    e = sub.add_parser("evaluate", help="DTU-style accuracy and completeness against reference points")
+    e = sub.add_parser("evaluate", help="DTU-style accuracy and completeness against reference points",
+                       formatter_class=_HelpFormatter)
     e.add_argument("points", help="reconstructed PLY")
     e.add_argument("--reference", required=True, help="reference PLY or .npy of points")
-    e.add_argument("--voxel-size", type=float, required=True)
-    e.add_argument("--spacing", type=float, default=None, help="thinning spacing (default: half a voxel)")
-    e.add_argument("--cap", type=float, default=None, help="outlier cap (default: 50 voxels)")
+    e.add_argument("--voxel-size", type=_number(float, "--voxel-size", 0, lo_open=True), required=True,
+                   help="the reconstruction's voxel edge, in the points' units (> 0)")
+    e.add_argument("--spacing", type=_number(float, "--spacing", 0, lo_open=True), default=None,
+                   help="thinning spacing (> 0; default: half a voxel)")
+    e.add_argument("--cap", type=_number(float, "--cap", 0, lo_open=True), default=None,
+                   help="outlier cap (> 0; default: 50 voxels)")
 
     sub.add_parser("train", help="train SurfaceNet (see --help after 'train')", add_help=False)
     sub.add_parser("bench", help="benchmarks (see --help after 'bench')", add_help=False)
     return p
 
 
-def _check_mesh_output(mesh: str, others: list) -> str:
-    """--mesh's absolute path; refused when it is another output's."""
-    path = os.path.abspath(mesh)
-    if any(os.path.normcase(path) == os.path.normcase(p) for p in others):
+def _clamp_nv(nv: int, n_views: int, pairs: str, quiet: bool) -> int:
+    """N_v lowered to the pairs a cube can have: each view is in at most max_pairs_per_view of
+    a cube's pairs, among at most max_learned_views views with learned pairs."""
+    from .view_pairs import PairRule
+
+    rule = PairRule()
+    views = min(n_views, rule.max_learned_views) if pairs == "learned" else n_views
+    most = max(1, min(views * (views - 1) // 2, views * rule.max_pairs_per_view // 2))
+    if nv > most:
+        if not quiet:
+            print(f"--nv {nv}: a cube has at most {most} view pairs with {n_views} views "
+                  f"({pairs} pairs, each view in at most {rule.max_pairs_per_view}); using --nv {most}", file=sys.stderr)
+        return most
+    return nv
+
+
+def _check_reconstruct_outputs(a, cams, out: str, cache: str, report: str) -> dict:
+    """The three outputs, refused (output_paths.check_outputs) before any work when one is an
+    input of the run, a link, a folder, a device, a file of another kind or not writable."""
+    from .output_paths import check_outputs
+
+    shipped = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")  # weights.py imports torch
+    inputs = [a.dataset, a.weights or os.path.join(shipped, "surfacenet.pt"),
+              a.view_pair_weights or os.path.join(shipped, "view_pairs.pt")]
+    inputs += [c.image_path for c in cams if c.image_path]
+    return check_outputs({"ply": out, "cache": cache, "report": report}, inputs,
+                         {"ply": "--out", "cache": "--cache", "report": "--report"})
+
+
+def _check_precision(device: str, precision: str) -> None:
+    """fp16 only where it runs: refused on the CPU instead of reported and computed in fp32."""
+    if precision != "fp16":
+        return
+    import torch
+
+    gpu = device.startswith("cuda") and torch.cuda.is_available() or device == "mps" or (
+        device == "auto" and (torch.cuda.is_available() or getattr(torch.backends, "mps", None) is not None
+                              and torch.backends.mps.is_available()))
+    if not gpu:
+        raise SurfaceNetError("--precision fp16 runs only on a GPU (CUDA or Apple); on the CPU use fp32, or bf16 "
+                              "where the CPU has AMX or AVX-512-BF16 (auto chooses)")
+
+
+def _print_estimate(job, a, cams) -> None:
+    """The run's size, time bound and memory for this device and precision (run_estimate),
+    and the panel's warning when a voxel spans less than a pixel."""
+    import numpy as np
+
+    from .footprint import footprint_note
+    from .run_estimate import describe
+
+    device = job.device
+    if device == "auto":
+        import torch
+
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    pixels = sum(c.width * c.height for c in cams)
+    print(describe(job.bbox, job.voxel_size, job.cube_size, job.params.nv, a.first_pass_nv, job.visibility_pass,
+                   device, a.precision, pixels), file=sys.stderr)
+    line, warning = footprint_note(cams, (np.asarray(job.bbox[:3]) + job.bbox[3:]) / 2, job.voxel_size)
+    if line:
+        print(line.lower()[0] + line[1:], file=sys.stderr)
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
+
+
+def _check_mesh_output(mesh: str, paths: dict) -> str:
+    """--mesh's absolute path, refused like the other outputs (and if it is one of them)."""
+    from .output_paths import check_output
+
+    path = check_output(mesh, "mesh", (), "--mesh")
+    if any(os.path.normcase(path) == os.path.normcase(p) for p in paths.values()):
         raise SurfaceNetError(f"--mesh is the same file as another output ({path}): give it its own path")
     return path
 
@@ -134,14 +277,18 @@ def _write_mesh(path: str, cache, params, quiet: bool) -> None:
 
 
 def cmd_reconstruct(a) -> int:
-    from .datasets import load_dataset
+    from .datasets import guess_format, load_dataset
+    from .image_intrinsics import fit_intrinsics
     from .job import Job, Params
-    from .pipeline import RunOptions, reconstruct, write_outputs
 
     ds = load_dataset(a.dataset, a.format)
     for w in ds.warnings:
         print(f"warning: {w}", file=sys.stderr)
     cams = ds.cameras
+    if (a.format or guess_format(a.dataset)) in ("middlebury", "dtu", "nerf"):  # sizes read from the photos
+        cams, notes = fit_intrinsics(cams)
+        for n in notes:
+            print(f"warning: {n}", file=sys.stderr)
     if a.views:
         want = [v.strip() for v in a.views.split(",") if v.strip()]
         by_name = {c.name: c for c in cams}
@@ -152,25 +299,35 @@ def cmd_reconstruct(a) -> int:
     bbox = a.bbox if a.bbox is not None else ds.bbox
     if bbox is None:
         raise SurfaceNetError("this dataset has no bounding box of its own: give one with --bbox")
-    voxel = a.voxel_size or ds.voxel_size_hint
+    voxel = a.voxel_size if a.voxel_size is not None else ds.voxel_size_hint
     if voxel is None:
         raise SurfaceNetError("give the voxel size with --voxel-size")
+    if a.voxel_size is None and not a.quiet:
+        print(f"voxel size {voxel:g} (the dataset's suggestion; --voxel-size to choose)", file=sys.stderr)
+    lo, hi = bbox[:3], bbox[3:]
+    for axis, l, h in zip("xyz", lo, hi):
+        if not h > l:
+            raise SurfaceNetError(f"--bbox is inverted along {axis} ({l:g} ≥ {h:g}): give X0 Y0 Z0 (min corner) "
+                                  "then X1 Y1 Z1 (max corner)")
     beta = a.beta if a.beta is not None else (6.0 if a.adaptive else None)
+    nv = _clamp_nv(a.nv, len(cams), a.pairs, a.quiet)
+    if a.first_pass_nv is not None and a.first_pass_nv > nv:
+        raise SurfaceNetError(f"--first-pass-nv must lie in [1, --nv = {nv}], got {a.first_pass_nv}")
     out = os.path.abspath(a.out)
     cache = os.path.abspath(a.cache) if a.cache else os.path.splitext(out)[0] + ".npz"
     report = os.path.abspath(a.report) if a.report else os.path.splitext(out)[0] + ".report.json"
-    mesh_path = _check_mesh_output(a.mesh, [out, cache, report]) if a.mesh else None
+    paths = _check_reconstruct_outputs(a, cams, out, cache, report)
+    mesh_path = _check_mesh_output(a.mesh, paths) if a.mesh else None
+    _check_precision(a.device, a.precision)
+    from .pipeline import RunOptions, reconstruct, write_outputs
+
     job = Job(
         cameras=cams, bbox=bbox, voxel_size=voxel, cube_size=a.cube_size,
-        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv, subvoxel=a.subvoxel),
+        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=nv, subvoxel=a.subvoxel),
         device=a.device, weights=a.weights,
-        outputs={"ply": out, "cache": cache, "report": report},
+        outputs=paths,
     )
-    try:
-        shard = tuple(int(x) for x in a.shard.split("/"))
-        assert len(shard) == 2
-    except (ValueError, AssertionError):
-        raise SurfaceNetError(f"--shard must look like I/N (e.g. 0/4), got {a.shard!r}") from None
+    shard = tuple(int(x) for x in a.shard.split("/"))  # checked by _shard
     # The second run needs the whole first pass, so a shard runs one pass unless asked for
     # both (then reconstruct_two_pass says why it cannot).
     job.visibility_pass = a.visibility_pass if a.visibility_pass is not None else shard[1] == 1
@@ -178,6 +335,8 @@ def cmd_reconstruct(a) -> int:
         print("a shard runs without the visibility pass (it needs the whole first pass); "
               "compare the merged result with a --no-visibility-pass run", file=sys.stderr)
     job.up = a.up
+    if not a.quiet:
+        _print_estimate(job, a, cams)
     rec = reconstruct(
         job,
         RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard, pairs=a.pairs,
@@ -199,30 +358,33 @@ def cmd_reconstruct(a) -> int:
             file=sys.stderr,
         )
         print("time per stage: " + ", ".join(f"{k} {v:.2f}s" for k, v in secs.items() if k != "total"), file=sys.stderr)
-        print(f"wrote {paths['ply']}", file=sys.stderr)
+        print(f"wrote {paths['ply']}, {paths['cache']}, {paths['report']}", file=sys.stderr)
     return 0
 
 
 def cmd_merge(a) -> int:
     from .job import Params
+    from .output_paths import check_outputs, write_set
     from .ply import write_ply
     from .result_cache import load_cache, save_cache
     from .shards import merge_caches
     from .surface_extraction import extract_surface
 
+    out = os.path.abspath(a.out)
+    paths = check_outputs({"ply": out, "cache": a.cache or os.path.splitext(out)[0] + ".npz"}, a.parts,
+                          {"ply": "--out", "cache": "--cache"})
     cache = merge_caches([load_cache(p) for p in a.parts])
     beta = a.beta if a.beta is not None else (6.0 if a.adaptive else None)
     params = Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv or cache.n_pairs, subvoxel=a.subvoxel)
     params.validate()
     surface = extract_surface(cache, params)
-    out = os.path.abspath(a.out)
-    cache_path = os.path.abspath(a.cache) if a.cache else os.path.splitext(out)[0] + ".npz"
-    mesh_path = _check_mesh_output(a.mesh, [out, cache_path]) if a.mesh else None
-    save_cache(cache, cache_path)
-    write_ply(out, surface.points, surface.colors)
+    mesh_path = _check_mesh_output(a.mesh, paths) if a.mesh else None
+    write_set(paths, {"ply": lambda p: write_ply(p, surface.points, surface.colors),
+                      "cache": lambda p: save_cache(cache, p)})
     if mesh_path:
         _write_mesh(mesh_path, cache, params, False)
-    print(f"merged {len(a.parts)} shards: {len(surface.points):,} points, wrote {out}", file=sys.stderr)
+    print(f"merged {len(a.parts)} shards: {len(surface.points):,} points, wrote {paths['ply']} and {paths['cache']}",
+          file=sys.stderr)
     return 0
 
 
@@ -248,6 +410,14 @@ def main(argv=None) -> int:
 
         return bench_main(argv[1:])
     args = build_parser().parse_args(argv)
+    from .output_paths import describe_written
+
+    def on_term(signum, frame):  # kill, timeout and schedulers send SIGTERM: stop as on Ctrl-C
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends it at once
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_term)
     try:
         if args.command == "reconstruct":
             return cmd_reconstruct(args)
@@ -261,7 +431,7 @@ def main(argv=None) -> int:
     except SurfaceNetError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted: nothing was written", file=sys.stderr)
+    except KeyboardInterrupt as e:
+        print(f"interrupted: {describe_written(e)}", file=sys.stderr)
         return 3
     return 1
