@@ -69,9 +69,8 @@ class _Builder:
             self.material(obj, size)
         elif kind == "cup":
             obj, parts = shapes.cup(rng, self.scene, self.name("cup"), size)
-            mat_kind = None
-            for p_ in parts:
-                self.material(p_, size, mat_kind)
+            for part in parts:  # the cup and its handle
+                self.material(part, size)
         elif kind == "bracket":
             obj = shapes.bracket(rng, self.scene, self.name("bracket"), size)
             self.material(obj, size)

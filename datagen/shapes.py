@@ -13,7 +13,7 @@ import math
 import bmesh
 import bpy
 import numpy as np
-from mathutils import Euler, Matrix
+from mathutils import Euler
 
 #: Boolean cutters live here and are never rendered.
 CUTTERS = "cutters"
@@ -261,7 +261,3 @@ def wall(rng, scene, name: str, width: float, height: float, thickness: float):
     if rng.random() < 0.35:
         add_displace(obj, rng, height * rng.uniform(0.005, 0.02))
     return obj
-
-
-def random_orientation(rng) -> Matrix:
-    return Euler(tuple(rng.uniform(0, 2 * math.pi, 3))).to_matrix().to_4x4()
