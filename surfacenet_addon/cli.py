@@ -143,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--first-pass-nv", type=_number(int, "--first-pass-nv", 1), default=None, metavar="N",
                    help="view pairs per cube in the visibility pass's first run (default: --nv); fewer is faster "
                         "(2: about 25 %% less time) but leaves more stray points in a loose box")
+    r.add_argument("--skip-empty", action=argparse.BooleanOptionalAction, default=False,
+                   help="run a coarse pass (2x voxels) first and the network only on the cubes near the surface it "
+                        "finds; never on a shard")
     r.add_argument("--up", default="auto", choices=["auto", *UP_CHOICES],
                    help="the scene's up, the axis the network takes as its z (auto: from the cameras' up vectors)")
     r.add_argument("--view-pair-weights", default=None, help="e, r and rejection weights (default: the shipped ones)")
@@ -335,6 +338,7 @@ def cmd_reconstruct(a) -> int:
         print("a shard runs without the visibility pass (it needs the whole first pass); "
               "compare the merged result with a --no-visibility-pass run", file=sys.stderr)
     job.up = a.up
+    job.skip_empty = bool(a.skip_empty)
     if not a.quiet:
         _print_estimate(job, a, cams)
     rec = reconstruct(

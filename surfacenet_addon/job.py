@@ -83,6 +83,9 @@ class Job:
     """Run twice, the second run's pairs from the views that see the first run's points
     (pipeline.reconstruct_two_pass). On by default: 1.4–1.7× the time for a much more
     complete result (docs/MODEL_CARD.md); a sharded run must turn it off."""
+    skip_empty: bool = False
+    """Run a coarse pass first and the network only on the cubes near the surface it finds
+    (empty_space.py, pipeline.coarse_pass). Never on a shard."""
     up: str = "auto"
     """The scene's up for the network (network_frame.py): auto (from the cameras) or a grid
     axis such as +z or -x."""
@@ -111,6 +114,7 @@ class Job:
             "weights": self.weights,
             "outputs": dict(self.outputs),
             "visibility_pass": bool(self.visibility_pass),
+            "skip_empty": bool(self.skip_empty),
             "up": self.up,
         }
 
@@ -229,6 +233,7 @@ def job_from_json(d: dict, base_dir: str) -> Job:
         outputs=outputs,
         base_dir=base_dir,
         visibility_pass=bool(d.get("visibility_pass", True)),
+        skip_empty=bool(d.get("skip_empty", False)),
         up=str(d.get("up", "auto")),
     )
 

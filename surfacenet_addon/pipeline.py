@@ -37,6 +37,7 @@ from .pair_weighting import PairPlan, plan_job_pairs
 from .ply import write_ply
 from .output_paths import write_set
 from .view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
+from .empty_space import CoarsePass, cubes_near_points, occupied_points
 from .visibility import visibility_pairs
 from .volume import core_mask, cube_margin, make_grid, tile_cubes
 from .inference import optimise
@@ -97,6 +98,12 @@ class RunOptions:
     first_pass_nv: int | None = None
     """Pairs per cube of the visibility pass's first run (None: the job's N_v). With fewer than
     N_v, the second run keeps the first run's result only where it found no surface."""
+    coarse: CoarsePass | None = field(default_factory=CoarsePass)
+    """How the coarse pass finds the cubes that can hold surface when the job skips empty
+    space (Job.skip_empty; empty_space.py); None: never."""
+    occupied_points: np.ndarray | None = None
+    """(N, 3) points of a coarse pass: only the cubes near them are planned (set by
+    reconstruct when the job skips empty space)."""
 
 
 @dataclass
@@ -273,9 +280,42 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     total), log(message) and cancel() → bool are optional callbacks; cancel returning True
     stops the run with Cancelled before anything is written."""
     options = options or RunOptions()
+    coarse_report = None
+    if job.skip_empty and options.coarse is not None and options.occupied_points is None and options.shard[1] == 1:
+        options, coarse_report = coarse_pass(job, options, progress, log, cancel)
     if job.visibility_pass:
-        return reconstruct_two_pass(job, options, progress, log, cancel)
-    return _reconstruct_once(job, options, progress, log, cancel)
+        rec = reconstruct_two_pass(job, options, progress, log, cancel)
+    else:
+        rec = _reconstruct_once(job, options, progress, log, cancel)
+    if coarse_report is not None:
+        rec.report["coarse_pass"] = coarse_report
+        rec.report["seconds"]["coarse_pass"] = coarse_report["seconds"]
+        rec.report["seconds"]["total"] = round(rec.report["seconds"]["total"] + coarse_report["seconds"], 3)
+    return rec
+
+
+def coarse_pass(job: Job, options: RunOptions, progress=None, log=None, cancel=None) -> tuple[RunOptions, dict]:
+    """Run the job once on a grid options.coarse.factor times coarser (empty_space.py) and
+    return the options for the fine run, whose plan then keeps only the cubes near the coarse
+    surface, with what the coarse pass found for the report."""
+    cp = options.coarse
+    log = log or (lambda m: None)
+    progress = progress or (lambda *a: None)
+    coarse_job = copy.copy(job)
+    coarse_job.voxel_size = job.voxel_size * cp.factor
+    coarse_job.visibility_pass = False
+    coarse_job.skip_empty = False
+    coarse_job.params = dataclasses.replace(job.params, nv=min(cp.nv, job.params.nv), subvoxel=False)
+    t0 = time.perf_counter()
+    coarse = _reconstruct_once(coarse_job, dataclasses.replace(options, pair_slots=None, first_pass=None,
+                                                               visible_points=None, spool_dir=options.spool_dir),
+                               lambda st, d, t: progress(f"coarse_{st}", d, t), log, cancel)
+    points = occupied_points(coarse.cache, coarse_job.params.nv, cp.threshold)
+    report = {"factor": cp.factor, "threshold": cp.threshold, "pad": cp.pad, "nv": coarse_job.params.nv,
+              "coarse_cubes": int(coarse.report["cubes_processed"]), "occupied_voxels": int(len(points)),
+              "seconds": round(time.perf_counter() - t0, 3)}
+    log(f"coarse pass ({cp.factor}× voxels): {len(points):,} occupied voxels in {report['coarse_cubes']} cubes")
+    return dataclasses.replace(options, occupied_points=points), report
 
 
 def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, cancel=None) -> Reconstruction:
@@ -301,6 +341,14 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     planned = options.first_pass.plan if options.first_pass is not None else None
     cubes = planned.cubes if planned is not None else plan_cubes(job, options.pair_rule)
     grid, origins, pairs, weights, counts = cubes
+    if planned is None and options.occupied_points is not None:
+        near = cubes_near_points(grid, origins, job.cube_size, options.occupied_points, options.coarse.pad)
+        if near.any():  # a coarse pass that found nothing at all proves nothing: run every cube
+            counts = {**counts, "cubes_empty_coarse": int((~near).sum())}
+            origins, pairs, weights = origins[near], pairs[near], weights[near]
+            cubes = (grid, origins, pairs, weights, counts)
+        else:
+            log("coarse pass: no surface found at the coarse voxel size; running every cube")
     progress("select", 1, 1)
     s, nv = job.cube_size, job.params.nv
     # From here on the cameras are those of the photos as the network sees them.
