@@ -44,11 +44,12 @@ def run_worker(job_dir: str, out=None) -> int:
 
     def on_signal(signum, frame):
         # The first signal stops the run where it is (the next Python instruction); later ones
-        # only mark it, so that the clean-up it starts is not cut short.
+        # only mark it, so that the clean-up it starts is not cut short. KeyboardInterrupt, not
+        # Cancelled: an `except Exception` on the way (a weights loader's) must not swallow it.
         stop["flag"] = True
         if not stop["raised"]:
             stop["raised"] = True
-            raise Cancelled("cancelled")
+            raise KeyboardInterrupt
 
     cancel_file = os.path.join(job_dir, "cancel")
     if threading.current_thread() is threading.main_thread():
@@ -91,7 +92,7 @@ def run_worker(job_dir: str, out=None) -> int:
         stop["raised"] = True  # written: a signal from here on only marks
         events.emit("done", points=rec.report["points"], **paths)
         return EXIT_OK
-    except Cancelled as e:
+    except (Cancelled, KeyboardInterrupt) as e:
         stop["raised"] = True  # a signal from here on only marks
         written = getattr(e, "written", None)
         why = {"parent": "the process that started the backend went away",

@@ -418,9 +418,11 @@ def _wait_for_stage(p, stage_suffix, timeout=120):
     raise AssertionError(f"the worker ended before stage {stage_suffix}: {seen}")
 
 
-@pytest.mark.parametrize("sig,stage", [(signal.SIGTERM, None), (signal.SIGINT, None), (signal.SIGINT, "network"),
-                                       (signal.SIGTERM, "pass2_network"), (signal.SIGTERM, "extract")],
-                         ids=["SIGTERM-start", "SIGINT-start", "SIGINT-network", "SIGTERM-second-run", "SIGTERM-extract"])
+@pytest.mark.parametrize("sig,stage", [(signal.SIGTERM, None), (signal.SIGINT, None), (signal.SIGTERM, "pass1_select"),
+                                       (signal.SIGINT, "network"), (signal.SIGTERM, "pass2_network"),
+                                       (signal.SIGTERM, "extract")],
+                         ids=["SIGTERM-start", "SIGINT-start", "SIGTERM-loading-weights", "SIGINT-network",
+                              "SIGTERM-second-run", "SIGTERM-extract"])
 def test_worker_stops_promptly_on_a_signal_with_a_final_event(scene, guard, sig, stage):
     tmp_path = guard
     job_dir = make_job(scene, tmp_path)
