@@ -575,3 +575,32 @@ def test_output_checks_accept_an_earlier_result_and_a_new_folder(tmp_path):
     assert got["cache"] == str(tmp_path / "a" / "b" / "c.npz")
     assert not (tmp_path / "a").exists()  # nothing is created by the checks
     assert not temp_leftovers(tmp_path)
+
+
+# ----------------------------------------------------------------------------- leftovers
+def test_job_folders_are_per_user_and_old_ones_are_cleaned(tmp_path, monkeypatch):
+    from surfacenet_addon import cache_folders
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    folder = cache_folders.user_cache_dir()
+    assert folder == str(tmp_path / "xdg" / "surfacenet") and os.path.isdir(folder)
+    assert stat.S_IMODE(os.stat(folder).st_mode) == 0o700  # not readable by other users
+    now = time.time()
+
+    def job(name, age_days, finished):
+        d = os.path.join(folder, name)
+        os.makedirs(d)
+        files = ["job.json"] + (["result.npz"] if finished else [])
+        for f in files + [""]:
+            p = os.path.join(d, f)
+            if f:
+                open(p, "w").close()
+            os.utime(p, (now - age_days * 86400,) * 2)
+        return d
+
+    fresh_unfinished, old_unfinished = job("a", 0.1, False), job("b", 2, False)
+    fresh_finished, old_finished = job("c", 10, True), job("d", 40, True)
+    os.makedirs(os.path.join(folder, "not_a_job"))  # no job.json: never touched
+    removed = cache_folders.clean_old_jobs(folder, now=now)
+    assert sorted(removed) == sorted([old_unfinished, old_finished])
+    assert sorted(os.listdir(folder)) == ["a", "c", "not_a_job"]
