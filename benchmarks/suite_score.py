@@ -226,10 +226,18 @@ def dark_backdrop_masks(images: list[np.ndarray], threshold: int = 40, close_px:
     return out
 
 
-def middlebury_check(par: str, out_dir: str, weights: str | None, threads: int | None, log=None) -> dict:
+#: Brightness above which a Middlebury pixel is the object (max over channels, 0-255): the
+#: dino's plaster is lit down to ~45 in its shadows; the temple's backdrop has a dim brown fold
+#: (up to ~75) beside the brighter stone. Chosen by looking at the masks of the first views.
+BACKDROP_THRESHOLD = {"dino": 40, "temple": 80}
+
+
+def middlebury_check(par: str, out_dir: str, weights: str | None, threads: int | None, log=None,
+                     threshold: int | None = None) -> dict:
     """Reconstruct a Middlebury sparse ring at 0.5 mm voxels with the defaults and measure the
     share of points on the object (inside every view's dark-backdrop silhouette, strictly and
-    within a voxel's footprint)."""
+    within a voxel's footprint). threshold: the backdrop's (default BACKDROP_THRESHOLD by
+    the set's name, else 40)."""
     from surfacenet_addon.datasets import load_dataset
     from surfacenet_addon.images import load_image
     from surfacenet_addon.ply import read_ply
@@ -237,17 +245,18 @@ def middlebury_check(par: str, out_dir: str, weights: str | None, threads: int |
     if not os.path.isfile(par):
         return {"skipped": f"{par} not found"}
     name = os.path.basename(par).split("_")[0]
+    threshold = threshold or next((t for k, t in BACKDROP_THRESHOLD.items() if name.startswith(k)), 40)
     ply = os.path.join(out_dir, "real", f"{name}.ply")
     os.makedirs(os.path.dirname(ply), exist_ok=True)
     voxel = 0.0005
     cmd = V.reconstruct_command(par, ply, "trained", weights, fmt="middlebury", threads=threads,
                                 extra=["--voxel-size", repr(voxel)])
     rep = V.run_reconstruction(cmd, ply, log)
-    res = {"dataset": par, "voxel_size": voxel, "report": {k: rep.get(k) for k in ("points", "seconds", "error")}}
+    res = {"dataset": par, "voxel_size": voxel, "backdrop_threshold": threshold, "report": {k: rep.get(k) for k in ("points", "seconds", "error")}}
     if "error" in rep:
         return res
     ds = load_dataset(par, "middlebury")
-    masks = dark_backdrop_masks([load_image(c.image_path) for c in ds.cameras])
+    masks = dark_backdrop_masks([load_image(c.image_path) for c in ds.cameras], threshold)
     pts = read_ply(ply)[0]
     dil = [max(1, math.ceil(0.5 * math.sqrt(3) * c.K[0, 0] * voxel / max(1e-6, float(np.median((pts @ c.R.T + c.t)[:, 2])))))
            for c in ds.cameras] if len(pts) else [1] * len(ds.cameras)
