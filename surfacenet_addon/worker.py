@@ -62,6 +62,13 @@ def run_worker(job_dir: str, out=None) -> int:
         return stop["flag"] or os.path.exists(cancel_file)
 
     try:
+        from .job import load_job
+        from .output_paths import check_outputs
+
+        # The job and its outputs first: a bad job is refused before torch is even imported.
+        job = load_job(job_dir)
+        job.outputs = check_outputs({k: job.output_path(k) for k in ("ply", "cache", "report")},
+                                    _job_inputs(job, job_dir))
         # Imported here so that a backend without torch still reports a readable error.
         try:
             import torch  # noqa: F401
@@ -70,13 +77,8 @@ def run_worker(job_dir: str, out=None) -> int:
                 f"the backend interpreter {sys.executable} has no torch; install the backend "
                 "(make setup) or point the add-on's preferences at a Python with torch"
             ) from None
-        from .job import load_job
-        from .output_paths import check_outputs
         from .pipeline import reconstruct, write_outputs
 
-        job = load_job(job_dir)
-        job.outputs = check_outputs({k: job.output_path(k) for k in ("ply", "cache", "report")},
-                                    _job_inputs(job, job_dir))
         events.emit("log", message=f"{len(job.cameras)} views, voxel size {job.voxel_size:g}")
         progress = Progress(events.emit)
         rec = reconstruct(  # twice when job.visibility_pass
