@@ -8,7 +8,8 @@ only the cubes that hold first-run points. Standard library only (Blender import
 from __future__ import annotations
 
 import math
-import os
+
+from .cpu_features import cpu_flags, native_bf16
 
 #: Seconds per 32³ cube and view pair of the optimised SurfaceNet at the shipped width
 #: (inference.optimise), by (device type, precision). A 64³ cube costs 8×.
@@ -33,18 +34,8 @@ SECONDS_PER_CUBE_PAIR = {
 
 
 def cpu_kind(cpuinfo: str = "/proc/cpuinfo") -> str:
-    """'cpu-amx' when the CPU has AMX-BF16 (or AVX-512-BF16), else 'cpu-avx2'."""
-    try:
-        with open(cpuinfo) as f:
-            text = f.read(200_000)
-    except OSError:
-        return "cpu-avx2"
-    flags = set()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            flags.update(line.split(":", 1)[1].split())
-            break
-    return "cpu-amx" if {"amx_bf16", "avx512_bf16"} & flags else "cpu-avx2"
+    """'cpu-amx' when the CPU runs bf16 natively (AMX-BF16 or AVX512-BF16), else 'cpu-avx2'."""
+    return "cpu-amx" if native_bf16(cpu_flags(cpuinfo)) else "cpu-avx2"
 
 
 def device_kind(device: str) -> str:

@@ -18,11 +18,11 @@ from __future__ import annotations
 
 import contextlib
 import os
-import platform
 from dataclasses import dataclass, field
 
 import torch
 
+from .cpu_features import cpu_flags, cpu_name, kernels, native_bf16
 from .errors import InputError
 
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -49,48 +49,15 @@ class DeviceCapability:
         return "; ".join(f"{p}: {why}" for p, why in self.why_not.items())
 
 
-def cpu_flags() -> frozenset:
-    """The CPU's feature flags (Linux /proc/cpuinfo; elsewhere what torch reports)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith(("flags", "Features")):
-                    return frozenset(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    # macOS and Windows: torch's own dispatch level ("AVX2", "AVX512", "DEFAULT", ...).
-    cap = getattr(torch.backends.cpu, "get_cpu_capability", lambda: "DEFAULT")().lower()
-    return frozenset({"avx2", "fma"} if cap == "avx2" else {"avx2", "fma", "avx512f", "avx512bw"} if cap.startswith("avx512") else set())
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "cpu"
-
-
 def cpu_capability(flags: frozenset | None = None, name: str | None = None) -> DeviceCapability:
     """The CPU's capability from its flags (the running machine's when left out)."""
     flags = cpu_flags() if flags is None else frozenset(flags)
-    bf16 = "amx_bf16" in flags or "avx512_bf16" in flags
-    if "amx_bf16" in flags:
-        kernels = "AMX"
-    elif "avx512_bf16" in flags:
-        kernels = "AVX512-BF16"
-    elif "avx512f" in flags:
-        kernels = "AVX512"
-    elif "avx2" in flags:
-        kernels = "AVX2"
-    else:
-        kernels = "baseline"
-    why_not = {} if bf16 else {"bf16": f"emulated on this CPU ({kernels}, no AMX or AVX512-BF16), tens of times slower than fp32"}
+    bf16 = native_bf16(flags)
+    kernels_ = kernels(flags)
+    why_not = {} if bf16 else {"bf16": f"emulated on this CPU ({kernels_}, no AMX or AVX512-BF16), tens of times slower than fp32"}
     why_not["fp16"] = "emulated on CPUs (it is for GPUs)"
-    return DeviceCapability("cpu", cpu_name() if name is None else name, kernels, ("bf16", "fp32") if bf16 else ("fp32",), why_not)
+    return DeviceCapability("cpu", cpu_name() if name is None else name, kernels_, ("bf16", "fp32") if bf16 else ("fp32",),
+                            why_not)
 
 
 def cuda_capability(index: int = 0) -> DeviceCapability:

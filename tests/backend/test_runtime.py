@@ -69,3 +69,22 @@ def test_gpus_this_build_lacks_are_refused_and_auto_falls_back_to_the_cpu():
     assert resolve_device("auto") == want
     with pytest.raises(InputError, match="unknown device 'tpu'"):
         resolve_device("tpu")
+
+
+def test_the_flags_come_from_cpuinfo_and_the_estimate_reads_them_the_same_way(tmp_path):
+    """cpu_features is what both the backend (runtime) and Blender's estimate (run_estimate)
+    read: one cpuinfo, one answer."""
+    from surfacenet_addon import cpu_features, run_estimate
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: Test CPU\nflags\t\t: fpu sse4_2 avx avx2 fma\n\n"
+                    "processor\t: 1\nflags\t\t: fpu sse4_2 avx avx2 fma\n")
+    flags = cpu_features.cpu_flags(str(info))
+    assert flags == {"fpu", "sse4_2", "avx", "avx2", "fma"} and cpu_features.cpu_name(str(info)) == "Test CPU"
+    assert cpu_features.kernels(flags) == "AVX2" and not cpu_features.native_bf16(flags)
+    assert run_estimate.cpu_kind(str(info)) == "cpu-avx2"
+    info.write_text("model name\t: AMX CPU\nflags\t\t: avx2 avx512f avx512_bf16 amx_bf16\n")
+    assert run_estimate.cpu_kind(str(info)) == "cpu-amx" and cpu_features.kernels(cpu_features.cpu_flags(str(info))) == "AMX"
+    assert cpu_features.cpu_flags(str(tmp_path / "absent")) == frozenset()  # no cpuinfo: nothing known, fp32
+    # This machine: the estimate's kind and the runtime's choice agree.
+    assert (run_estimate.cpu_kind() == "cpu-amx") == ("bf16" in cpu_capability().native)
