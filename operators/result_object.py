@@ -29,6 +29,19 @@ ERROR_COLOR_ATTRIBUTE = "ErrorCol"
 ERROR_MATERIAL_NAME = "SurfaceNet Error"
 
 
+def _set_vertex_colors(mesh, colors: np.ndarray) -> None:
+    """colors (V, 3) uint8 → the mesh's per-vertex colour attribute (sRGB), active and rendered."""
+    attr = mesh.color_attributes.get(COLOR_ATTRIBUTE)
+    if attr is None:
+        attr = mesh.color_attributes.new(COLOR_ATTRIBUTE, "BYTE_COLOR", "POINT")
+    rgba = np.ones((len(colors), 4), dtype=np.float32)
+    rgba[:, :3] = colors / np.float32(255.0)
+    attr.data.foreach_set("color_srgb", rgba.ravel())
+    mesh.color_attributes.active_color = attr
+    mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index
+    mesh.update()
+
+
 def is_result(obj) -> bool:
     """Whether obj is a point object made by SurfaceNet."""
     return obj is not None and obj.type == "MESH" and CACHE_KEY in obj.keys()
@@ -49,15 +62,7 @@ def set_points(mesh, points: np.ndarray, colors: np.ndarray) -> None:
     n = len(points)
     mesh.vertices.add(n)
     mesh.vertices.foreach_set("co", points.ravel())
-    attr = mesh.color_attributes.get(COLOR_ATTRIBUTE)
-    if attr is None:
-        attr = mesh.color_attributes.new(COLOR_ATTRIBUTE, "BYTE_COLOR", "POINT")
-    rgba = np.ones((n, 4), dtype=np.float32)
-    rgba[:, :3] = colors / np.float32(255.0)
-    attr.data.foreach_set("color_srgb", rgba.ravel())
-    mesh.color_attributes.active_color = attr
-    mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index
-    mesh.update()
+    _set_vertex_colors(mesh, colors)
 
 
 def get_points(mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -92,15 +97,7 @@ def set_mesh(mesh, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray) 
     mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * f, 3, dtype=np.int32))
     mesh.polygons.foreach_set("loop_total", np.full(f, 3, dtype=np.int32))
     mesh.update(calc_edges=True)
-    attr = mesh.color_attributes.get(COLOR_ATTRIBUTE)
-    if attr is None:
-        attr = mesh.color_attributes.new(COLOR_ATTRIBUTE, "BYTE_COLOR", "POINT")
-    rgba = np.ones((n, 4), dtype=np.float32)
-    rgba[:, :3] = colors / np.float32(255.0)
-    attr.data.foreach_set("color_srgb", rgba.ravel())
-    mesh.color_attributes.active_color = attr
-    mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index
-    mesh.update()
+    _set_vertex_colors(mesh, colors)
 
 
 def mesh_object_of(obj):
