@@ -396,7 +396,7 @@ assert set(BUILDERS) == set(suite_spec.KINDS)
 # --------------------------------------------------------------------------- one scene
 
 
-def build_suite_scene(out_dir: str, spec: dict, grid: int = GRID, samples: int = 16, density: float = 20.0,
+def build_suite_scene(out_dir: str, spec: dict, grid: int = GRID, samples: int = 16, density: float = 10.0,
                       threads: int = 2, verbose: bool = False, log=None) -> dict:
     """Build, render and save the suite scene `spec` (one of suite_spec.suite_scenes()) into
     out_dir. Returns the scene.json dict."""
@@ -476,7 +476,7 @@ def main(argv=None) -> int:
     p.add_argument("--kinds", default=",".join(suite_spec.KINDS), help="comma-separated kinds")
     p.add_argument("--grid", type=int, default=GRID, help="voxels along the volume's longest side")
     p.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
-    p.add_argument("--density", type=float, default=20.0, help="ground-truth points per voxel face area")
+    p.add_argument("--density", type=float, default=10.0, help="ground-truth points per voxel face area")
     p.add_argument("--threads", type=int, default=2, help="Cycles render threads")
     p.add_argument("--force", action="store_true", help="rebuild scenes that exist")
     p.add_argument("--verbose", action="store_true")
