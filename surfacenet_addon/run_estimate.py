@@ -13,20 +13,22 @@ from .cpu_features import cpu_flags, native_bf16
 
 #: Seconds per 32³ cube and view pair of the optimised SurfaceNet at the shipped width
 #: (inference.optimise), by (device type, precision). A 64³ cube costs 8×.
-#: - ("cpu-avx2", "fp32"): measured on the 2-core AMD EPYC (AVX2 + FMA, no AVX-512) of
-#:   2026-12-17, batch 4, 2 threads: see docs/SAFETY.md, "Time estimate".
-#: - ("cpu-amx", "bf16"): docs/BENCHMARKS.md, 30.6 ms per pair (batch 8, 2 cores with AMX).
-#: - ("cpu-amx", "fp32"): NOTES, fp32 forward ≈ 230 ms at the paper's width; the shipped
-#:   width is half of it, so about a third of the FLOPs.
+#: - ("cpu-avx2", "fp32"): the default dino run on the 2-core AMD EPYC (AVX2 + FMA, no
+#:   AVX-512) of 2026-12-17, quiet: 184.3 s of network for its 2,045 cube pairs (both runs),
+#:   90 ms each (docs/BENCHMARKS.md, "AVX2 machine").
+#: - ("cpu-amx", "bf16"): the same run on the 2-core AMX machine (session 8): 71 % of 40.8 s
+#:   in the network, 14 ms per pair.
+#: - ("cpu-amx", "fp32"): the AVX2 figure scaled by the two machines' fp32 matmul peaks
+#:   (about 330 against 134 GFLOP/s): an estimate.
 #: - ("cpu-avx2", "bf16"): bf16 is emulated without AVX-512-BF16/AMX (NOTES: one conv3d
 #:   200× slower than fp32): an estimate, which says so.
 #: - ("cuda", *): the paper's 50 ms per 32³ cube and pair on a Titan X at full width, scaled
 #:   down for a current GPU: not measured here.
 SECONDS_PER_CUBE_PAIR = {
-    ("cpu-avx2", "fp32"): 0.14,
+    ("cpu-avx2", "fp32"): 0.09,
     ("cpu-avx2", "bf16"): 20.0,
-    ("cpu-amx", "bf16"): 0.031,
-    ("cpu-amx", "fp32"): 0.08,
+    ("cpu-amx", "bf16"): 0.014,
+    ("cpu-amx", "fp32"): 0.04,
     ("cuda", "fp32"): 0.01,
     ("cuda", "bf16"): 0.005,
     ("cuda", "fp16"): 0.005,
