@@ -378,7 +378,7 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
             results[name][m] = cached["metrics"]
             log(format_rows([(name, m, cached["metrics"])], "").splitlines()[-1])
         summary["scenes"][name] = {"kind": spec["kind"], "split": spec["split"], "methods": results[name]}
-        _write(summary, out)
+        V._write(summary, out)
     summary["halves"] = summarise(results, specs, list(methods))
     text = [format_summary(results, specs, list(methods))]
     if missing:
@@ -397,19 +397,12 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
             summary["real"]["dtu_scan9"] = dtu_picture(out, w, threads, log)
         text.append(format_real(summary["real"]))
     summary["table"] = "\n\n".join(text)
-    _write(summary, out)
+    V._write(summary, out)
     with open(os.path.join(out, "table.txt"), "w") as f:
         f.write(summary["table"] + "\n")
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(format_markdown(summary["halves"], list(methods)) + "\n")
     return summary
-
-
-def _write(summary: dict, out: str) -> None:
-    path = os.path.join(out, "summary.json")
-    with open(path + ".tmp", "w") as f:
-        json.dump(summary, f, indent=1, default=float)
-    os.replace(path + ".tmp", path)
 
 
 def main(argv=None) -> int:
