@@ -45,9 +45,6 @@ class DeviceCapability:
     why_not: dict = field(default_factory=dict)
     """{precision: why it is not native}, for the precisions left out of `native`."""
 
-    def note(self) -> str:
-        return "; ".join(f"{p}: {why}" for p, why in self.why_not.items())
-
 
 def cpu_capability(flags: frozenset | None = None, name: str | None = None) -> DeviceCapability:
     """The CPU's capability from its flags (the running machine's when left out)."""
@@ -185,7 +182,3 @@ def set_threads(n: int | None = None) -> int:
     torch.set_num_threads(n)
     return n
 
-
-def cpu_has_fast_bf16() -> bool:
-    """True when this CPU runs bf16 natively (AMX or AVX512-BF16)."""
-    return "bf16" in cpu_capability().native
