@@ -307,8 +307,7 @@ def coarse_pass(job: Job, options: RunOptions, progress=None, log=None, cancel=N
     coarse_job.skip_empty = False
     coarse_job.params = dataclasses.replace(job.params, nv=min(cp.nv, job.params.nv), subvoxel=False)
     t0 = time.perf_counter()
-    coarse = _reconstruct_once(coarse_job, dataclasses.replace(options, pair_slots=None, first_pass=None,
-                                                               visible_points=None, spool_dir=options.spool_dir),
+    coarse = _reconstruct_once(coarse_job, dataclasses.replace(options, pair_slots=None, first_pass=None, visible_points=None),
                                lambda st, d, t: progress(f"coarse_{st}", d, t), log, cancel)
     points = occupied_points(coarse.cache, coarse_job.params.nv, cp.threshold)
     report = {"factor": cp.factor, "threshold": cp.threshold, "pad": cp.pad, "nv": coarse_job.params.nv,
