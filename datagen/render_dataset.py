@@ -19,6 +19,7 @@ Blender's Python) and scikit-image's photographs (requirements-blender.txt).
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
 import shutil
@@ -106,7 +107,8 @@ def generate(out: str, seed: int, start: int, count: int, threads: int = 2, log=
             continue
         photos = photos or materials.available_photos()
         tmp = os.path.join(out, f".{scene_name(i)}.tmp{os.getpid()}")
-        shutil.rmtree(tmp, ignore_errors=True)
+        for stale in glob.glob(os.path.join(out, f".{scene_name(i)}.tmp*")):  # left by a run that was killed
+            shutil.rmtree(stale, ignore_errors=True)
         try:
             meta = render_scene(seed, i, tmp, photos, threads)
         except Exception as e:  # one bad scene (say, a boolean gone wrong) must not end a long run
