@@ -319,21 +319,34 @@ def build_tabletop(rng) -> dict:
                                                                "elevations_deg": [round(e, 1) for e in rows]}}}
 
 
-def build_low_texture(rng) -> dict:
-    n_obj = int(rng.integers(1, 4))
-    kinds = [str(k) for k in rng.choice(["uv_sphere", "suzanne", "cylinder", "torus"], size=n_obj, replace=False)]
-    sizes = rng.uniform(0.3, 0.5, size=n_obj)
-    spots = CS.non_overlapping_positions(rng, sizes, disc=0.5)
+def _placed_shapes(kinds, sizes, spots, rng, material) -> tuple[list, list]:
+    """Shapes of cycles_scenes.add_shape placed at spots (xy) with a random yaw, each given
+    material(obj) (drawn after the placement, so the random stream is the scenes' own)."""
     objs, infos = [], []
     for i, (kind, size, xy) in enumerate(zip(kinds, sizes, spots)):
         obj, info = CS.add_shape(kind, float(size), rng)
         obj.name = f"Object{i}_{kind}"
         CS.place(obj, xy, rng.uniform(0, 2 * math.pi))
-        bpy.ops.object.shade_smooth()
-        info["material"] = _assign(obj, soft_material(obj.name, rng, contrast=float(rng.uniform(0.0, 0.06)),
-                                                      glossy=bool(rng.random() < 0.5)))
+        info["material"] = _assign(obj, material(obj))
         objs.append(obj)
         infos.append(info)
+    return objs, infos
+
+
+def _photo_or_procedural(obj, rng, photo_p: float):
+    return photo_material(obj.name, rng) if rng.random() < photo_p else CS.make_material(obj.name, rng)
+
+
+def build_low_texture(rng) -> dict:
+    n_obj = int(rng.integers(1, 4))
+    kinds = [str(k) for k in rng.choice(["uv_sphere", "suzanne", "cylinder", "torus"], size=n_obj, replace=False)]
+    sizes = rng.uniform(0.3, 0.5, size=n_obj)
+    spots = CS.non_overlapping_positions(rng, sizes, disc=0.5)
+    def smooth_soft(obj):
+        bpy.ops.object.shade_smooth()
+        return soft_material(obj.name, rng, contrast=float(rng.uniform(0.0, 0.06)), glossy=bool(rng.random() < 0.5))
+
+    objs, infos = _placed_shapes(kinds, sizes, spots, rng, smooth_soft)
     ground, ginfo = _ground(rng, material=soft_material("Ground", rng, contrast=float(rng.uniform(0.1, 0.2))))
     dirs = CS.rig_directions("hemisphere", int(rng.integers(14, 19)), rng)
     return {"frame": objs, "others": [ground], "floor": 0.0, "dirs": dirs,
@@ -345,15 +358,7 @@ def build_clutter(rng) -> dict:
     kinds = [str(k) for k in rng.choice(CS.SHAPES, size=n_obj, replace=True)]
     sizes = rng.uniform(0.12, 0.25, size=n_obj)
     spots = CS.non_overlapping_positions(rng, sizes * 0.8, disc=0.5)  # allowed to touch and overlap a little
-    objs, infos = [], []
-    for i, (kind, size, xy) in enumerate(zip(kinds, sizes, spots)):
-        obj, info = CS.add_shape(kind, float(size), rng)
-        obj.name = f"Object{i}_{kind}"
-        CS.place(obj, xy, rng.uniform(0, 2 * math.pi))
-        mat = photo_material(obj.name, rng) if rng.random() < 0.3 else CS.make_material(obj.name, rng)
-        info["material"] = _assign(obj, mat)
-        objs.append(obj)
-        infos.append(info)
+    objs, infos = _placed_shapes(kinds, sizes, spots, rng, lambda obj: _photo_or_procedural(obj, rng, 0.3))
     bpy.context.view_layer.update()
     top = max(max(v[2] for v in (o.matrix_world @ Vector(c) for c in o.bound_box)) for o in objs)
     for i in range(int(rng.integers(2, 4))):
@@ -371,15 +376,7 @@ def build_sparse(rng) -> dict:
     kinds = [str(k) for k in rng.choice(CS.SHAPES, size=3, replace=False)]
     sizes = rng.uniform(0.25, 0.45, size=3)
     spots = CS.non_overlapping_positions(rng, sizes, disc=0.6)
-    objs, infos = [], []
-    for i, (kind, size, xy) in enumerate(zip(kinds, sizes, spots)):
-        obj, info = CS.add_shape(kind, float(size), rng)
-        obj.name = f"Object{i}_{kind}"
-        CS.place(obj, xy, rng.uniform(0, 2 * math.pi))
-        mat = photo_material(obj.name, rng) if rng.random() < 0.4 else CS.make_material(obj.name, rng)
-        info["material"] = _assign(obj, mat)
-        objs.append(obj)
-        infos.append(info)
+    objs, infos = _placed_shapes(kinds, sizes, spots, rng, lambda obj: _photo_or_procedural(obj, rng, 0.4))
     ground, ginfo = _ground(rng)
     n = int(rng.integers(8, 13))
     rig = "rings" if rng.random() < 0.5 else "hemisphere"
