@@ -89,6 +89,24 @@ def _shard(text):
     return text
 
 
+#: β of --adaptive: the paper's trade-off.
+ADAPTIVE_BETA = 6.0
+
+
+def _add_threshold_args(p: argparse.ArgumentParser) -> None:
+    """τ, γ, β and --adaptive, as reconstruct and merge take them (defaults: job.Params)."""
+    from .job import Params
+
+    d = Params()
+    p.add_argument("--tau", type=_number(float, "--tau", 0, 1, True, True), default=d.tau,
+                   help="probability threshold τ, in (0, 1)")
+    p.add_argument("--gamma", type=_number(float, "--gamma", 0, 1), default=d.gamma,
+                   help="ray-pooling vote ratio γ, in [0, 1] (0: no thinning)")
+    p.add_argument("--beta", type=_number(float, "--beta", 0), default=None,
+                   help="adaptive threshold trade-off β ≥ 0 (enables it)")
+    p.add_argument("--adaptive", action="store_true", help=f"adaptive threshold with β = {ADAPTIVE_BETA:g}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .job import UP_CHOICES
 
@@ -110,13 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--report", help="write the run's summary as JSON here")
     r.add_argument("--cube-size", type=int, default=32, choices=(32, 64),
                    help="edge of the cubes the network sees, in voxels (the shipped weights were trained on 32)")
-    r.add_argument("--tau", type=_number(float, "--tau", 0, 1, True, True), default=0.7,
-                   help="probability threshold τ, in (0, 1)")
-    r.add_argument("--gamma", type=_number(float, "--gamma", 0, 1), default=0.8,
-                   help="ray-pooling vote ratio γ, in [0, 1] (0: no thinning)")
-    r.add_argument("--beta", type=_number(float, "--beta", 0), default=None,
-                   help="adaptive threshold trade-off β ≥ 0 (enables it)")
-    r.add_argument("--adaptive", action="store_true", help="adaptive threshold with beta = 6")
+    _add_threshold_args(r)
     r.add_argument("--nv", type=_number(int, "--nv", 1), default=5,
                    help="view pairs per cube (≥ 1; more than the views allow is lowered to what exists)")
     r.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=True,
@@ -161,13 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--out", default="points.ply", help="output PLY (missing folders are created)")
     m.add_argument("--cache", help="merged cache (default: next to --out, .npz)")
     m.add_argument("--mesh", help="also write a triangle mesh of the surface here (PLY; surface_mesh.py)")
-    m.add_argument("--tau", type=_number(float, "--tau", 0, 1, True, True), default=0.7,
-                   help="probability threshold τ, in (0, 1)")
-    m.add_argument("--gamma", type=_number(float, "--gamma", 0, 1), default=0.8,
-                   help="ray-pooling vote ratio γ, in [0, 1] (0: no thinning)")
-    m.add_argument("--beta", type=_number(float, "--beta", 0), default=None,
-                   help="adaptive threshold trade-off β ≥ 0 (enables it)")
-    m.add_argument("--adaptive", action="store_true", help="adaptive threshold with β = 6")
+    _add_threshold_args(m)
     m.add_argument("--nv", type=_number(int, "--nv", 1), default=None,
                    help="view pairs to fuse (default: all the cache has)")
     m.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=True,
@@ -312,7 +318,7 @@ def cmd_reconstruct(a) -> int:
         if not h > l:
             raise SurfaceNetError(f"--bbox is inverted along {axis} ({l:g} ≥ {h:g}): give X0 Y0 Z0 (min corner) "
                                   "then X1 Y1 Z1 (max corner)")
-    beta = a.beta if a.beta is not None else (6.0 if a.adaptive else None)
+    beta = a.beta if a.beta is not None else (ADAPTIVE_BETA if a.adaptive else None)
     nv = _clamp_nv(a.nv, len(cams), a.pairs, a.quiet)
     if a.first_pass_nv is not None and a.first_pass_nv > nv:
         raise SurfaceNetError(f"--first-pass-nv must lie in [1, --nv = {nv}], got {a.first_pass_nv}")
@@ -378,7 +384,7 @@ def cmd_merge(a) -> int:
     paths = check_outputs({"ply": out, "cache": a.cache or os.path.splitext(out)[0] + ".npz"}, a.parts,
                           {"ply": "--out", "cache": "--cache"})
     cache = merge_caches([load_cache(p) for p in a.parts])
-    beta = a.beta if a.beta is not None else (6.0 if a.adaptive else None)
+    beta = a.beta if a.beta is not None else (ADAPTIVE_BETA if a.adaptive else None)
     params = Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv or cache.n_pairs, subvoxel=a.subvoxel)
     params.validate()
     surface = extract_surface(cache, params)
