@@ -9,7 +9,7 @@ in a blocking loop, since Blender's timers never fire while a script holds the m
 Progress goes to stderr. Exit codes: 0 done, 2 bad input or a backend failure (the message
 says which), 3 cancelled (Ctrl+C, SIGTERM or SIGHUP: the worker is stopped and its job folder
 removed), 1 an internal error. The outputs (--out, --mesh, --save) are checked before the run
-(surfacenet_addon/output_paths.py): never an input of the run, a link, a folder or a device.
+(surfacenet_addon/io/output_paths.py): never an input of the run, a link, a folder or a device.
 
 Options --tau, --gamma, --beta/--adaptive, --nv, --[no-]subvoxel, --voxel-size, --cube-size
 override the scene's SurfaceNet settings; --out writes the points as PLY, --mesh PATH builds
@@ -196,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
             with addon.operators.live.suspended():
                 obj.surfacenet.use_mesh = True
             os.makedirs(os.path.dirname(outs["mesh"]), exist_ok=True)
-            addon.surfacenet_addon.ply.write_mesh_ply(outs["mesh"], mesh.vertices, mesh.faces, mesh.colors)
+            addon.surfacenet_addon.io.ply.write_mesh_ply(outs["mesh"], mesh.vertices, mesh.faces, mesh.colors)
         except errors.SurfaceNetError as e:
             return fail(str(e), EXIT_USER)
         except OSError as e:
@@ -222,7 +222,7 @@ def check_outputs(addon, scene, opts, cfg, selected, args) -> dict:
               *(c.image_path for c in cams if c.image_path),
               *(bpy.path.abspath(im.filepath) for im in bpy.data.images if im.filepath)]
     wanted = {k: v for k, v in (("ply", args.out), ("mesh", args.mesh), ("blend", args.save)) if v}
-    output_paths = importlib.import_module(addon.__name__ + ".surfacenet_addon.output_paths")
+    output_paths = importlib.import_module(addon.__name__ + ".surfacenet_addon.io.output_paths")
     outs = output_paths.check_outputs(wanted, inputs, {"ply": "--out", "mesh": "--mesh", "blend": "--save"})
     if not args.quiet:
         est = importlib.import_module(addon.__name__ + ".surfacenet_addon.run_estimate")

@@ -22,8 +22,8 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from surfacenet_addon.bench import network_flops  # noqa: E402
-from surfacenet_addon.inference import FusedSurfaceNet  # noqa: E402
-from surfacenet_addon.surfacenet import SurfaceNet  # noqa: E402
+from surfacenet_addon.network.inference import FusedSurfaceNet  # noqa: E402
+from surfacenet_addon.network.surfacenet import SurfaceNet  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -23,9 +23,9 @@ sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 from synthetic_cache import synthetic_cache  # noqa: E402
 
 from surfacenet_addon.job import Params  # noqa: E402
-from surfacenet_addon.result_cache import load_cache  # noqa: E402
-from surfacenet_addon.surface_extraction import Extractor  # noqa: E402
-from surfacenet_addon.surface_mesh import MeshBuilder  # noqa: E402
+from surfacenet_addon.io.result_cache import load_cache  # noqa: E402
+from surfacenet_addon.extraction.surface_extraction import Extractor  # noqa: E402
+from surfacenet_addon.extraction.surface_mesh import MeshBuilder  # noqa: E402
 
 
 def main(argv=None) -> int:

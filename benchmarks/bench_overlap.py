@@ -15,13 +15,14 @@ import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-from surfacenet_addon.datasets import load_dataset
+from surfacenet_addon.io.datasets import load_dataset
 from surfacenet_addon.job import Job, Params
-from surfacenet_addon import pipeline as pl, colored_voxel_cube as cvc_mod
-from surfacenet_addon.runtime import choose_runtime, set_threads
-from surfacenet_addon.weights import load_weights
-from surfacenet_addon.inference import optimise
-from surfacenet_addon.view_pairs import PairRule
+from surfacenet_addon import pipeline as pl
+from surfacenet_addon.network import colored_voxel_cube as cvc_mod
+from surfacenet_addon.network.runtime import choose_runtime, set_threads
+from surfacenet_addon.network.weights import load_weights
+from surfacenet_addon.network.inference import optimise
+from surfacenet_addon.view_selection.geometric import PairRule
 nb = 25
 ds = load_dataset(os.path.join(ROOT, "..", "shared", "data", "dtu_scan9"), "dtu")
 job = Job(cameras=ds.cameras, bbox=ds.bbox, voxel_size=1.0, cube_size=32, params=Params(nv=3), outputs={})

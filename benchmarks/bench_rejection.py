@@ -32,15 +32,15 @@ sys.path.insert(0, ROOT)
 
 import numpy as np  # noqa: E402
 
-from surfacenet_addon.colored_voxel_cube import ViewStack  # noqa: E402
+from surfacenet_addon.network.colored_voxel_cube import ViewStack  # noqa: E402
 from surfacenet_addon.evaluation import evaluate_points  # noqa: E402
-from surfacenet_addon.images import load_image  # noqa: E402
+from surfacenet_addon.io.images import load_image  # noqa: E402
 from surfacenet_addon.job import Params, load_job  # noqa: E402
-from surfacenet_addon.pair_weighting import plan_job_pairs  # noqa: E402
-from surfacenet_addon.rejection import surface_voxels_per_cube  # noqa: E402
-from surfacenet_addon.synthetic_scene import HELD_OUT_SEED_BASE, write_scene  # noqa: E402
-from surfacenet_addon.view_pairs import PairRule  # noqa: E402
-from surfacenet_addon.volume import cube_margin, scaled_box  # noqa: E402
+from surfacenet_addon.view_selection.planner import plan_job_pairs  # noqa: E402
+from surfacenet_addon.training.rejection_fit import surface_voxels_per_cube  # noqa: E402
+from surfacenet_addon.training.synthetic_scene import HELD_OUT_SEED_BASE, write_scene  # noqa: E402
+from surfacenet_addon.view_selection.geometric import PairRule  # noqa: E402
+from surfacenet_addon.geometry.volume import cube_margin, scaled_box  # noqa: E402
 
 SEED0 = HELD_OUT_SEED_BASE + 500
 
@@ -82,7 +82,7 @@ def run(job, out_dir, tag, weights, **opts) -> tuple[dict, object]:
 
 
 def score(cache, job, ref, nv: int, mean: bool) -> dict:
-    from surfacenet_addon.surface_extraction import extract_surface
+    from surfacenet_addon.extraction.surface_extraction import extract_surface
 
     if mean:
         cache = dataclasses.replace(cache, cube_pair_weights=(cache.cube_pair_weights > 0).astype(np.float32))
@@ -116,7 +116,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     import torch
 
-    from surfacenet_addon.weights import default_weights_path
+    from surfacenet_addon.network.weights import default_weights_path
 
     torch.set_num_threads(a.threads)
 

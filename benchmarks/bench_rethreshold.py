@@ -31,7 +31,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests", "backend"))
 from synthetic_cache import synthetic_cache  # noqa: E402
 
 from surfacenet_addon.job import Params  # noqa: E402
-from surfacenet_addon.surface_extraction import Extractor  # noqa: E402
+from surfacenet_addon.extraction.surface_extraction import Extractor  # noqa: E402
 
 
 def build(voxels: int, seed: int = 0):

@@ -171,7 +171,7 @@ def _run(a, work: str) -> int:
 
     scene = a.scene
     if scene is None:
-        from surfacenet_addon.synthetic_scene import HELD_OUT_SEED_BASE, write_scene
+        from surfacenet_addon.training.synthetic_scene import HELD_OUT_SEED_BASE, write_scene
 
         scene = os.path.join(work, "scene")
         write_scene(scene, seed=HELD_OUT_SEED_BASE + 600, n_views=a.views, size=tuple(a.size))

@@ -9,7 +9,7 @@ the photos as used, and the select stage's and the run's seconds per scene and s
     ... compare_settings.py temperature
 
 spread-views: the learned selection embedding every usable view of a cube, against at most
-16 views spread over its directions (view_pairs.spread_views, the default).
+16 views spread over its directions (geometric.spread_views, the default).
 footprint: the photos at full resolution (--full-resolution), against shrunk to the voxel
 footprint the network was trained on (footprint.py, the default).
 temperature: the learned fusion's softmax at temperature 1 (the paper's), against the
@@ -33,7 +33,7 @@ from validate import Reference, find_scenes, measure  # noqa: E402
 from surfacenet_addon.evaluation import load_reference  # noqa: E402
 from surfacenet_addon.job import load_job  # noqa: E402
 from surfacenet_addon.pipeline import RunOptions, reconstruct  # noqa: E402
-from surfacenet_addon.view_pairs import PairRule  # noqa: E402
+from surfacenet_addon.view_selection.geometric import PairRule  # noqa: E402
 
 SETTINGS = {
     "spread-views": [("all views", {"pair_rule": PairRule(max_learned_views=10**6)}),
@@ -47,7 +47,7 @@ SETTINGS = {
 
 def _view_pairs_at_temperature(t: float) -> str:
     """A copy of the shipped view-pair weights whose fusion softmax runs at temperature t."""
-    from surfacenet_addon.view_embedding import load_view_pair_weights, save_view_pair_weights
+    from surfacenet_addon.view_selection.models import load_view_pair_weights, save_view_pair_weights
 
     models = load_view_pair_weights()
     models.pair_weight.config = dataclasses.replace(models.pair_weight.config, temperature=t)

@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from surfacenet_addon.datasets import load_dataset  # noqa: E402
+from surfacenet_addon.io.datasets import load_dataset  # noqa: E402
 from surfacenet_addon.empty_space import CoarsePass  # noqa: E402
 from surfacenet_addon.job import Job, Params, load_job  # noqa: E402
 from surfacenet_addon.pipeline import RunOptions, reconstruct  # noqa: E402

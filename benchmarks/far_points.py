@@ -27,8 +27,8 @@ from validate import find_scenes  # noqa: E402
 
 from surfacenet_addon.evaluation import load_reference  # noqa: E402
 from surfacenet_addon.job import load_job  # noqa: E402
-from surfacenet_addon.ply import read_ply  # noqa: E402
-from surfacenet_addon.visibility import splat_depth  # noqa: E402
+from surfacenet_addon.io.ply import read_ply  # noqa: E402
+from surfacenet_addon.view_selection.visibility import splat_depth  # noqa: E402
 
 
 def reference_depth(cam, ref: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from validate import Reference, measure
 from tilings import shifted_job, inside
 from surfacenet_addon.job import load_job
 from surfacenet_addon.pipeline import RunOptions, reconstruct_two_pass
-from surfacenet_addon.volume import scaled_box
+from surfacenet_addon.geometry.volume import scaled_box
 KEYS = ("accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox", "completeness_median_vox", "fscore_1vox")
 K = int(sys.argv[1]); mode = sys.argv[2] if len(sys.argv) > 2 else "tilings"
 rows, secs, net = [], [], []

@@ -31,9 +31,9 @@ from validate import Reference, measure  # noqa: E402
 
 from surfacenet_addon.job import Params, load_job  # noqa: E402
 from surfacenet_addon.pipeline import RunOptions, reconstruct, reconstruct_two_pass  # noqa: E402
-from surfacenet_addon.result_cache import load_cache, save_cache  # noqa: E402
-from surfacenet_addon.surface_extraction import Extractor  # noqa: E402
-from surfacenet_addon.surface_mesh import MeshBuilder, MeshSettings  # noqa: E402
+from surfacenet_addon.io.result_cache import load_cache, save_cache  # noqa: E402
+from surfacenet_addon.extraction.surface_extraction import Extractor  # noqa: E402
+from surfacenet_addon.extraction.surface_mesh import MeshBuilder, MeshSettings  # noqa: E402
 
 KEYS = ("accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox", "completeness_median_vox", "fscore_1vox")
 
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     if a.scene:
         d = a.scene
     else:
-        from surfacenet_addon.synthetic_scene import write_scene
+        from surfacenet_addon.training.synthetic_scene import write_scene
 
         d = os.path.join(a.out, str(a.seed))
         if not os.path.exists(os.path.join(d, "job.json")):

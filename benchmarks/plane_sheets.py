@@ -22,8 +22,8 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from surfacenet_addon.ply import read_ply  # noqa: E402
-from surfacenet_addon.result_cache import load_cache  # noqa: E402
+from surfacenet_addon.io.ply import read_ply  # noqa: E402
+from surfacenet_addon.io.result_cache import load_cache  # noqa: E402
 
 
 def sheet_cubes(vox: np.ndarray, origins: np.ndarray, s: int, margin: int, min_points: int = 200,

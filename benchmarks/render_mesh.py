@@ -43,8 +43,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     t0 = time.perf_counter()
     job = rp._module("surfacenet_addon.job")
-    cache = rp._module("surfacenet_addon.result_cache").load_cache(a.cache)
-    mesh = rp._module("surfacenet_addon.surface_mesh").surface_mesh(
+    cache = rp._module("surfacenet_addon.io.result_cache").load_cache(a.cache)
+    mesh = rp._module("surfacenet_addon.extraction.surface_mesh").surface_mesh(
         cache, job.Params(tau=a.tau, gamma=a.gamma, nv=min(a.nv, cache.n_pairs)))
     t_mesh = time.perf_counter() - t0
     ro = rp._module("operators.result_object")

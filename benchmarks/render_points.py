@@ -98,7 +98,7 @@ def setup_render(scene, width: int, height: int, samples: int, threads: int) -> 
 def dataset_camera(scene, path: str, fmt: str | None, view: str | None, width: int):
     """A Blender camera placed as the dataset's view (name or index; None: the first); the
     render size becomes width × (width · H / W) of that view. Returns the camera object."""
-    datasets = _module("surfacenet_addon.datasets")
+    datasets = _module("surfacenet_addon.io.datasets")
     import_dataset = _module("operators.import_dataset")
     ds = datasets.load_dataset(path, fmt)
     cams = ds.cameras
@@ -189,7 +189,7 @@ def render_points(ply: str, out: str, dataset: str | None = None, fmt: str | Non
                   blend: str | None = None) -> dict:
     """Render ply to the PNG out; returns {"points", "radius", "seconds", "camera"}."""
     t0 = time.perf_counter()
-    ply_mod = _module("surfacenet_addon.ply")
+    ply_mod = _module("surfacenet_addon.io.ply")
     result_object = _module("operators.result_object")
     pts, cols, _ = ply_mod.read_ply(ply)
     if len(pts) == 0:

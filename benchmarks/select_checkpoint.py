@@ -21,11 +21,11 @@ import torch
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from surfacenet_addon.runtime import choose_runtime  # noqa: E402
-from surfacenet_addon.surfacenet import SurfaceNet, SurfaceNetConfig  # noqa: E402
+from surfacenet_addon.network.runtime import choose_runtime  # noqa: E402
+from surfacenet_addon.network.surfacenet import SurfaceNet, SurfaceNetConfig  # noqa: E402
 from surfacenet_addon.training.config import TrainConfig  # noqa: E402
 from surfacenet_addon.training.train import VAL_SEED, validate, validation_set  # noqa: E402
-from surfacenet_addon.weights import load_weights  # noqa: E402
+from surfacenet_addon.network.weights import load_weights  # noqa: E402
 
 SEED_OFFSET = 10**6
 

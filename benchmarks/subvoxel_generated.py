@@ -23,8 +23,8 @@ from validate import Reference, measure  # noqa: E402
 
 from surfacenet_addon.job import Params, load_job  # noqa: E402
 from surfacenet_addon.pipeline import RunOptions, reconstruct_two_pass  # noqa: E402
-from surfacenet_addon.surface_extraction import Extractor  # noqa: E402
-from surfacenet_addon.synthetic_scene import write_scene  # noqa: E402
+from surfacenet_addon.extraction.surface_extraction import Extractor  # noqa: E402
+from surfacenet_addon.training.synthetic_scene import write_scene  # noqa: E402
 
 KEYS = ("accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox", "completeness_median_vox", "fscore_1vox")
 

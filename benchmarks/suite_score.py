@@ -238,9 +238,9 @@ def middlebury_check(par: str, out_dir: str, weights: str | None, threads: int |
     share of points on the object (inside every view's dark-backdrop silhouette, strictly and
     within a voxel's footprint). threshold: the backdrop's (default BACKDROP_THRESHOLD by
     the set's name, else 40)."""
-    from surfacenet_addon.datasets import load_dataset
-    from surfacenet_addon.images import load_image
-    from surfacenet_addon.ply import read_ply
+    from surfacenet_addon.io.datasets import load_dataset
+    from surfacenet_addon.io.images import load_image
+    from surfacenet_addon.io.ply import read_ply
 
     if not os.path.isfile(par):
         return {"skipped": f"{par} not found"}
@@ -316,8 +316,8 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
           baselines: bool = False, real: bool = False, dtu: bool = False, threads: int | None = None,
           per_kind: int = 2, log=None) -> dict:
     """Score the suite (see the module docstring); returns the summary (also OUT/summary.json)."""
-    from surfacenet_addon.ply import read_ply
-    from surfacenet_addon.weights import default_weights_path
+    from surfacenet_addon.io.ply import read_ply
+    from surfacenet_addon.network.weights import default_weights_path
 
     log = log or (lambda m: None)
     os.makedirs(out, exist_ok=True)
@@ -422,7 +422,7 @@ def main(argv=None) -> int:
     if a.weights and not os.path.isfile(a.weights):
         print(f"error: weights file not found: {a.weights}", file=sys.stderr)
         return 2
-    from surfacenet_addon.weights import default_weights_path
+    from surfacenet_addon.network.weights import default_weights_path
 
     if not a.weights and default_weights_path() is None:
         print("error: no trained weights are shipped with this build; pass --weights PATH", file=sys.stderr)

@@ -28,9 +28,9 @@ from validate import Reference, find_scenes, measure  # noqa: E402
 
 from surfacenet_addon.evaluation import load_reference  # noqa: E402
 from surfacenet_addon.job import Params, load_job  # noqa: E402
-from surfacenet_addon.ply import read_ply  # noqa: E402
-from surfacenet_addon.result_cache import load_cache  # noqa: E402
-from surfacenet_addon.surface_extraction import extract_surface  # noqa: E402
+from surfacenet_addon.io.ply import read_ply  # noqa: E402
+from surfacenet_addon.io.result_cache import load_cache  # noqa: E402
+from surfacenet_addon.extraction.surface_extraction import extract_surface  # noqa: E402
 
 CLASSES = ("ground", "objects")
 

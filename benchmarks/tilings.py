@@ -32,8 +32,8 @@ from validate import (Reference, ablation_settings, find_scenes, measure, recons
                       run_reconstruction, setting_label)
 
 from surfacenet_addon.job import load_job  # noqa: E402
-from surfacenet_addon.ply import read_ply  # noqa: E402
-from surfacenet_addon.volume import cube_margin  # noqa: E402
+from surfacenet_addon.io.ply import read_ply  # noqa: E402
+from surfacenet_addon.geometry.volume import cube_margin  # noqa: E402
 
 KEYS = ("accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox", "completeness_median_vox",
         "fscore_1vox", "points")
@@ -57,8 +57,8 @@ def inside(points: np.ndarray, bbox: np.ndarray) -> np.ndarray:
 def ablate(cache_path: str, ref: Reference, bbox: np.ndarray, settings: list[dict], nv: int) -> list[dict]:
     """Each setting re-extracted from one run's cache (no network), scored inside `bbox`."""
     from surfacenet_addon.job import Params
-    from surfacenet_addon.result_cache import load_cache
-    from surfacenet_addon.surface_extraction import Extractor
+    from surfacenet_addon.io.result_cache import load_cache
+    from surfacenet_addon.extraction.surface_extraction import Extractor
 
     ex = Extractor(load_cache(cache_path))
     return [measure(inside(ex.extract(Params(tau=s["tau"], gamma=s["gamma"], beta=s["beta"],

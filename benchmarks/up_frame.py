@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 from validate import Reference, find_scenes, measure, reconstruct_command, run_reconstruction  # noqa: E402
 
 from surfacenet_addon.job import load_job  # noqa: E402
-from surfacenet_addon.network_frame import turn_world  # noqa: E402
+from surfacenet_addon.network.network_frame import turn_world  # noqa: E402
 
 ROW = "{:9s} {:5s} {:5s} {:>8s} {:>8s} {:>10s} {:>9s} {:>7s} {:>7s} {:>7s}"
 
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
                 if "error" in rep:
                     print(f"{name} {up} {frame}: {rep['error']}")
                     continue
-                from surfacenet_addon.ply import read_ply
+                from surfacenet_addon.io.ply import read_ply
 
                 m = measure(read_ply(ply)[0], ref)
                 rows.append({"scene": name, "turn": up, "frame": frame, "network_up": rep.get("network_up"), **m})

@@ -147,8 +147,8 @@ def untrained_weights(like: str | None, path: str, seed: int = 0) -> str:
     the shipped weights) to path; returns path."""
     import torch
 
-    from surfacenet_addon.surfacenet import SurfaceNet
-    from surfacenet_addon.weights import load_weights, save_weights
+    from surfacenet_addon.network.surfacenet import SurfaceNet
+    from surfacenet_addon.network.weights import load_weights, save_weights
 
     model, _ = load_weights(like)
     torch.manual_seed(seed)
@@ -330,8 +330,8 @@ def ablate_cache(cache_path: str, ref: Reference, settings: list[dict], nv: int 
     """Re-threshold one run's result cache for every setting (no network) and measure each
     (accuracy against `surface` when given, see measure)."""
     from surfacenet_addon.job import Params
-    from surfacenet_addon.result_cache import load_cache
-    from surfacenet_addon.surface_extraction import Extractor
+    from surfacenet_addon.io.result_cache import load_cache
+    from surfacenet_addon.extraction.surface_extraction import Extractor
 
     ex = Extractor(load_cache(cache_path))
     rows = []
@@ -411,9 +411,9 @@ def nerf_check(path: str, out_dir: str, weights: str | None, n_views: int = 30, 
                threads: int | None = None, device: str = "auto", log=None, method: str = "trained") -> dict:
     """Reconstruct the NeRF scene from n_views views (with `method`, trained or one of
     VARIANTS) and measure its silhouette fraction."""
-    from surfacenet_addon.datasets import load_dataset
-    from surfacenet_addon.images import load_image_with_alpha
-    from surfacenet_addon.ply import read_ply
+    from surfacenet_addon.io.datasets import load_dataset
+    from surfacenet_addon.io.images import load_image_with_alpha
+    from surfacenet_addon.io.ply import read_ply
 
     log = log or (lambda m: None)
     if not os.path.isdir(path):
@@ -473,8 +473,8 @@ def validate(scenes: list[str], out: str, weights: str | None, ablation: bool = 
              nerf_views: int = 30, nerf_grid: int = 160, tune: bool = True) -> dict:
     """Run everything; returns the summary dict (also written to out/summary.json)."""
     from surfacenet_addon.job import load_job
-    from surfacenet_addon.ply import read_ply
-    from surfacenet_addon.weights import default_weights_path
+    from surfacenet_addon.io.ply import read_ply
+    from surfacenet_addon.network.weights import default_weights_path
 
     log = log or (lambda m: None)
     os.makedirs(out, exist_ok=True)
@@ -604,7 +604,7 @@ def main(argv=None) -> int:
     if bad:
         p.error(f"unknown method(s) {', '.join(bad)}")
     if a.weights is None and any(m != "photo-consistency" for m in methods):
-        from surfacenet_addon.weights import default_weights_path
+        from surfacenet_addon.network.weights import default_weights_path
 
         if default_weights_path() is None:
             print("error: no trained weights are shipped with this build; pass --weights PATH", file=sys.stderr)

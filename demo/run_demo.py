@@ -113,7 +113,7 @@ def main(argv=None) -> int:
     from importlib import import_module
 
     sys.path.insert(0, ROOT)
-    ply = import_module("surfacenet_addon.ply")
+    ply = import_module("surfacenet_addon.io.ply")
     n = len(ply.read_ply(os.path.join(out, "points.ply"))[0])
     if n == 0:
         log("warning: the reconstruction has no points (untrained weights? see --weights)")

@@ -2,7 +2,8 @@
 data and the backend package (surfacenet_addon). No maths lives here."""
 import bpy
 
-from . import evaluate, export, import_dataset, live, preferences, properties, reconstruct, result_object, scene_reader, worker_run
+from ..surfacenet_addon import worker_client
+from . import evaluate, export, import_dataset, live, preferences, properties, reconstruct, result_object, scene_reader
 
 classes = (
     *properties.classes,
@@ -28,7 +29,7 @@ def register():
 
 
 def unregister():
-    worker_run.kill_all()
+    worker_client.kill_all()
     live.forget()
     bpy.types.TOPBAR_MT_file_import.remove(_menu_import)
     properties.unregister_properties()

@@ -16,8 +16,9 @@ import tempfile
 import bpy
 import numpy as np
 
+from ..surfacenet_addon import worker_client
 from ..surfacenet_addon.errors import InputError, SurfaceNetError
-from . import result_object, worker_run
+from . import result_object
 from .preferences import backend_config
 
 #: Most reference samples drawn from a mesh.
@@ -108,8 +109,8 @@ def _evaluate_in(obj, pts, ref, voxel: float, python: str, folder: str) -> dict:
     np.save(os.path.join(folder, "points.npy"), pts)
     np.save(os.path.join(folder, "reference.npy"), ref)
     try:
-        p = subprocess.run([python, "-c", _SCRIPT, folder, repr(voxel)], cwd=worker_run.ADDON_ROOT,
-                           env=worker_run.backend_env(), capture_output=True, timeout=900, stdin=subprocess.DEVNULL)
+        p = subprocess.run([python, "-c", _SCRIPT, folder, repr(voxel)], cwd=worker_client.ADDON_ROOT,
+                           env=worker_client.backend_env(), capture_output=True, timeout=900, stdin=subprocess.DEVNULL)
     except (OSError, subprocess.TimeoutExpired) as e:
         raise InputError(f"Cannot run the backend Python {python} for Evaluate: {e}") from None
     if p.returncode != 0:

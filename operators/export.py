@@ -12,7 +12,7 @@ from . import result_object
 
 def export_ply(obj, path: str) -> int:
     """Write obj's points and colours (world coordinates) to a binary PLY; returns the count."""
-    from ..surfacenet_addon.ply import write_ply
+    from ..surfacenet_addon.io.ply import write_ply
 
     import numpy as np
 

@@ -3,7 +3,7 @@ images (named after the images), plus a Volume cube, so a user can start from a 
 
 Formats: Middlebury `*_par.txt`, DTU scan folders, NeRF `transforms_*.json`, Strecha
 `.camera` folders and COLMAP text or binary models (the backend's readers in
-surfacenet_addon.datasets, which import no cv2 here). The inverse of scene_reader's formulas puts
+surfacenet_addon.io.datasets, which import no cv2 here). The inverse of scene_reader's formulas puts
 K into lens, sensor, shift and pixel aspect (sensor fit HORIZONTAL, so W sets the scale).
 """
 from __future__ import annotations
@@ -37,7 +37,7 @@ def read_dataset(path: str, fmt: str = "AUTO"):
 
     path may be the dataset's file or folder, or any file inside its folder.
     """
-    from ..surfacenet_addon import datasets
+    from ..surfacenet_addon.io import datasets
 
     path = os.path.normpath(path)
     reader_fmt = None if fmt == "AUTO" else fmt

@@ -35,8 +35,8 @@ def extractor(path: str):
 
     InputError with a readable message when the file is gone or unreadable.
     """
-    from ..surfacenet_addon.result_cache import load_cache as _load
-    from ..surfacenet_addon.surface_extraction import Extractor
+    from ..surfacenet_addon.io.result_cache import load_cache as _load
+    from ..surfacenet_addon.extraction.surface_extraction import Extractor
 
     if not path:
         raise InputError("This object has no result cache: reconstruct again")
@@ -76,7 +76,7 @@ def forget(path: str | None = None) -> None:
 
 def mesh_builder(ex):
     """The surface_mesh.MeshBuilder of an Extractor (one per memoised cache)."""
-    from ..surfacenet_addon.surface_mesh import MeshBuilder
+    from ..surfacenet_addon.extraction.surface_mesh import MeshBuilder
 
     b = _builders.get(id(ex))
     if b is None or b.extractor is not ex:

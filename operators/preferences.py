@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import bpy
 from bpy.props import EnumProperty, StringProperty
 
-from ..surfacenet_addon import backend_install
-from ..surfacenet_addon.cache_folders import clean_old_jobs_once, user_cache_dir
-from . import install_backend, worker_run
+from ..surfacenet_addon import backend_install, worker_client
+from ..surfacenet_addon.io.cache_folders import clean_old_jobs_once, user_cache_dir
+from . import install_backend
 
 #: The extension's package (bl_ext.<repo>.surfacenet), which names its preferences.
 ADDON_PACKAGE = __package__.rpartition(".")[0]
@@ -82,9 +82,9 @@ def get_preferences(context=None):
 def backend_config(context=None) -> BackendConfig:
     prefs = get_preferences(context)
     if prefs is None:
-        return BackendConfig(python=worker_run.default_backend_python())
+        return BackendConfig(python=worker_client.default_backend_python())
     python = bpy.path.abspath(prefs.backend_python) if prefs.backend_python else (
-        installed_backend_python() or worker_run.default_backend_python())
+        installed_backend_python() or worker_client.default_backend_python())
     return BackendConfig(
         python=python,
         device=prefs.device,
@@ -106,7 +106,7 @@ class SURFACENET_OT_check_backend(bpy.types.Operator):
             context.window_manager.surfacenet.backend_report = unfinished
             self.report({"ERROR"}, unfinished)
             return {"CANCELLED"}
-        info = worker_run.check_backend(cfg.python)
+        info = worker_client.check_backend(cfg.python)
         text = info["message"] + (f". {info['fix']}" if info.get("fix") else "")
         context.window_manager.surfacenet.backend_report = text
         if info["ok"]:
@@ -144,7 +144,7 @@ class SurfaceNetPreferences(bpy.types.AddonPreferences):
         _draw_install(layout, self)
         layout.prop(self, "backend_python")
         if not self.backend_python:
-            default = installed_backend_python() or worker_run.default_backend_python()
+            default = installed_backend_python() or worker_client.default_backend_python()
             layout.label(text=f"Using: {default}" if default else "Not set: point it at a Python with torch",
                          icon="INFO" if default else "ERROR")
         layout.prop(self, "device")

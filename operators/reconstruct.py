@@ -22,10 +22,11 @@ from dataclasses import dataclass, field
 
 import bpy
 
+from ..surfacenet_addon import run_estimate as est
+from ..surfacenet_addon import worker_client
 from ..surfacenet_addon.errors import Cancelled, InputError, ResourceError, SurfaceNetError
 from ..surfacenet_addon.job import Job, Params
-from . import estimate as est
-from . import live, result_object, scene_reader, worker_run
+from . import live, result_object, scene_reader
 from .preferences import BackendConfig, backend_config
 
 
@@ -80,7 +81,7 @@ def check_backend_python(python: str) -> None:
         raise InputError(f"No backend Python: {fix}")
     if not os.path.isfile(python):
         raise InputError(f"Backend Python not found: {python}; {fix}")
-    missing = worker_run.quick_missing_modules(python)
+    missing = worker_client.quick_missing_modules(python)
     if missing is None:
         raise InputError(f"Backend Python {python} does not run; {fix}")
     if missing:
@@ -158,8 +159,8 @@ def prepare_job(scene, options: RunOptions, config: BackendConfig, selected=None
     return PreparedRun(job, job_dir, run_name, scene.name, options, warnings)
 
 
-def start_run(prepared: PreparedRun, config: BackendConfig) -> worker_run.WorkerRun:
-    run = worker_run.WorkerRun(config.python, prepared.job_dir)
+def start_run(prepared: PreparedRun, config: BackendConfig) -> worker_client.WorkerRun:
+    run = worker_client.WorkerRun(config.python, prepared.job_dir)
     try:
         run.start()
     except OSError as e:
@@ -167,7 +168,7 @@ def start_run(prepared: PreparedRun, config: BackendConfig) -> worker_run.Worker
     return run
 
 
-def finish_run(scene, prepared: PreparedRun, outcome: worker_run.Outcome, view_layer=None):
+def finish_run(scene, prepared: PreparedRun, outcome: worker_client.Outcome, view_layer=None):
     """Turn a finished run into a point object; SurfaceNetError (or Cancelled) otherwise."""
     if outcome.status == "cancelled":
         shutil.rmtree(prepared.job_dir, ignore_errors=True)  # nothing in it is of use
@@ -229,7 +230,7 @@ def run_blocking(scene, options: RunOptions, config: BackendConfig, selected=Non
 _current: dict = {"run": None, "operator": None}
 
 
-def current_run() -> worker_run.WorkerRun | None:
+def current_run() -> worker_client.WorkerRun | None:
     run = _current["run"]
     return run if run is not None and not run.finished else None
 
@@ -261,7 +262,7 @@ class ProgressPrinter:
         self.stream.write(text + "\n")
         self.stream.flush()
 
-    def __call__(self, run: worker_run.WorkerRun, ev: dict) -> None:
+    def __call__(self, run: worker_client.WorkerRun, ev: dict) -> None:
         kind = ev.get("event")
         if kind == "progress" and not self.quiet:
             text = f"SurfaceNet: {run.fraction * 100:5.1f}%  {run.status_text()}"

@@ -19,9 +19,10 @@ import re
 import bpy
 import numpy as np
 
-from ..surfacenet_addon.camera import Camera
+from ..surfacenet_addon.geometry.camera import Camera
+from ..surfacenet_addon.geometry.volume import cameras_seeing, volume_samples
 from ..surfacenet_addon.errors import InputError
-from .image_size import BACKEND_FORMATS, image_format, image_size
+from ..surfacenet_addon.io.image_headers import BACKEND_FORMATS, format_of_bytes, header_size, image_format
 
 #: Name of the object used as the volume when none is chosen.
 DEFAULT_VOLUME_NAME = "Volume"
@@ -147,9 +148,7 @@ def image_file(img, cam_name: str, job_dir: str | None) -> str:
 
 
 def _format_of_bytes(data: bytes) -> str | None:
-    from .image_size import _format
-
-    return _format(bytes(data[:16]))
+    return format_of_bytes(bytes(data[:16]))
 
 
 def _job_image_path(job_dir: str, cam_name: str, fmt: str) -> str:
@@ -187,7 +186,7 @@ def _image_dimensions(img, path: str, cam_name: str) -> tuple[int, int]:
     size = None
     if path:
         try:
-            size = image_size(path)
+            size = header_size(path)
         except OSError:
             size = None
     if size is None:
@@ -278,24 +277,6 @@ def volume_bbox(obj) -> np.ndarray:
     if np.any(hi - lo <= 0):
         raise InputError(f"Volume '{obj.name}' is flat or empty; scale it to enclose the object")
     return np.concatenate([lo, hi])
-
-
-def volume_samples(bbox: np.ndarray, n: int = 7) -> np.ndarray:
-    """(n³, 3) points on a regular grid spanning the box, corners included."""
-    axes = [np.linspace(bbox[i], bbox[i + 3], n) for i in range(3)]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-
-
-def cameras_seeing(bbox: np.ndarray, cameras: list[Camera]) -> list[str]:
-    """Names of the cameras in whose image some part of the box lies (sampled on a grid)."""
-    pts = volume_samples(bbox)
-    names = []
-    for cam in cameras:
-        uv, depth = cam.project(pts)
-        inside = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] <= cam.height)
-        if inside.any():
-            names.append(cam.name)
-    return names
 
 
 def check_volume_seen(bbox: np.ndarray, cameras: list[Camera], volume_name: str) -> list[str]:

@@ -6,10 +6,10 @@ import os
 
 import bpy
 
-from ..operators import estimate as est
+from ..surfacenet_addon import run_estimate as est
 from ..operators import reconstruct, result_object, scene_reader
 from ..surfacenet_addon.errors import SurfaceNetError
-from ..surfacenet_addon.footprint import footprint_note
+from ..surfacenet_addon.geometry.footprint import footprint_note
 
 
 class _SidebarPanel:

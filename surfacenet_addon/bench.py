@@ -33,9 +33,9 @@ import time
 
 import torch
 
-from .inference import optimise
-from .runtime import PRECISIONS, Runtime, cpu_capability, device_capability
-from .surfacenet import SurfaceNet, SurfaceNetConfig
+from .network.inference import optimise
+from .network.runtime import PRECISIONS, Runtime, cpu_capability, device_capability
+from .network.surfacenet import SurfaceNet, SurfaceNetConfig
 
 
 def network_flops(s: int, config: SurfaceNetConfig = SurfaceNetConfig(), per_layer: bool = False):

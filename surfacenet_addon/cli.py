@@ -198,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _clamp_nv(nv: int, n_views: int, pairs: str, quiet: bool) -> int:
     """N_v lowered to the pairs a cube can have: each view is in at most max_pairs_per_view of
     a cube's pairs, among at most max_learned_views views with learned pairs."""
-    from .view_pairs import PairRule
+    from .view_selection.geometric import PairRule
 
     rule = PairRule()
     views = min(n_views, rule.max_learned_views) if pairs == "learned" else n_views
@@ -214,7 +214,7 @@ def _clamp_nv(nv: int, n_views: int, pairs: str, quiet: bool) -> int:
 def _check_reconstruct_outputs(a, cams, out: str, cache: str, report: str) -> dict:
     """The three outputs, refused (output_paths.check_outputs) before any work when one is an
     input of the run, a link, a folder, a device, a file of another kind or not writable."""
-    from .output_paths import check_outputs
+    from .io.output_paths import check_outputs
 
     shipped = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")  # weights.py imports torch
     inputs = [a.dataset, a.weights or os.path.join(shipped, "surfacenet.pt"),
@@ -243,7 +243,7 @@ def _print_estimate(job, a, cams) -> None:
     and the panel's warning when a voxel spans less than a pixel."""
     import numpy as np
 
-    from .footprint import footprint_note
+    from .geometry.footprint import footprint_note
     from .run_estimate import describe
 
     device = job.device
@@ -263,7 +263,7 @@ def _print_estimate(job, a, cams) -> None:
 
 def _check_mesh_output(mesh: str, paths: dict) -> str:
     """--mesh's absolute path, refused like the other outputs (and if it is one of them)."""
-    from .output_paths import check_output
+    from .io.output_paths import check_output
 
     path = check_output(mesh, "mesh", (), "--mesh")
     if any(os.path.normcase(path) == os.path.normcase(p) for p in paths.values()):
@@ -273,8 +273,8 @@ def _check_mesh_output(mesh: str, paths: dict) -> str:
 
 def _write_mesh(path: str, cache, params, quiet: bool) -> None:
     """--mesh: the iso-surface mesh of the cache for the points' parameters, as a PLY."""
-    from .ply import write_mesh_ply
-    from .surface_mesh import surface_mesh
+    from .io.ply import write_mesh_ply
+    from .extraction.surface_mesh import surface_mesh
 
     t0 = time.perf_counter()
     mesh = surface_mesh(cache, params)
@@ -286,8 +286,8 @@ def _write_mesh(path: str, cache, params, quiet: bool) -> None:
 
 
 def cmd_reconstruct(a) -> int:
-    from .datasets import guess_format, load_dataset
-    from .image_intrinsics import fit_intrinsics
+    from .io.datasets import guess_format, load_dataset
+    from .io.image_intrinsics import fit_intrinsics
     from .job import Job, Params
 
     ds = load_dataset(a.dataset, a.format)
@@ -374,11 +374,11 @@ def cmd_reconstruct(a) -> int:
 
 def cmd_merge(a) -> int:
     from .job import Params
-    from .output_paths import check_outputs, write_set
-    from .ply import write_ply
-    from .result_cache import load_cache, save_cache
+    from .io.output_paths import check_outputs, write_set
+    from .io.ply import write_ply
+    from .io.result_cache import load_cache, save_cache
     from .shards import merge_caches
-    from .surface_extraction import extract_surface
+    from .extraction.surface_extraction import extract_surface
 
     out = os.path.abspath(a.out)
     paths = check_outputs({"ply": out, "cache": a.cache or os.path.splitext(out)[0] + ".npz"}, a.parts,
@@ -400,7 +400,7 @@ def cmd_merge(a) -> int:
 
 def cmd_evaluate(a) -> int:
     from .evaluation import evaluate_points, load_reference
-    from .ply import read_ply
+    from .io.ply import read_ply
 
     pts = read_ply(a.points)[0]
     ref = load_reference(a.reference)
@@ -420,7 +420,7 @@ def main(argv=None) -> int:
 
         return bench_main(argv[1:])
     args = build_parser().parse_args(argv)
-    from .output_paths import describe_written
+    from .io.output_paths import describe_written
 
     def on_term(signum, frame):  # kill, timeout and schedulers send SIGTERM: stop as on Ctrl-C
         signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends it at once

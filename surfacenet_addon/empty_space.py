@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fusion import fuse
-from .result_cache import ResultCache
-from .volume import VoxelGrid, cube_grid_index, cube_margin
+from .extraction.fusion import fuse
+from .io.result_cache import ResultCache
+from .geometry.volume import VoxelGrid, cube_grid_index, cube_margin
 
 
 @dataclass(frozen=True)

@@ -220,7 +220,7 @@ def load_reference(path: str) -> np.ndarray:
     """Reference points (R, 3) float64 from a .ply (vertices) or .npy ((R, ≥3) array) file."""
     ext = os.path.splitext(path)[1].lower()
     if ext == ".ply":
-        from .ply import read_ply
+        from .io.ply import read_ply
 
         return read_ply(path)[0]
     if ext == ".npy":

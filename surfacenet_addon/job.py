@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .camera import Camera
+from .geometry.camera import Camera
 from .errors import InputError
 
 #: Values of Job.up besides "auto" (network_frame.py).

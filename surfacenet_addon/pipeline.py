@@ -23,27 +23,27 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from . import colored_voxel_cube as cvc_mod
-from .candidate_spool import CandidateSpool, row_bytes
-from .cube_batch import CANDIDATE_FLOOR, candidate_rays, process_batch
+from .network import colored_voxel_cube as cvc_mod
+from .io.candidate_spool import CandidateSpool, row_bytes
+from .network.cube_batch import CANDIDATE_FLOOR, candidate_rays, process_batch
 from .errors import Cancelled, InputError, ResourceError
-from .footprint import TRAINED_FOOTPRINT_MAX, match_footprints, shrink_image
-from .images import load_image
+from .geometry.footprint import TRAINED_FOOTPRINT_MAX, match_footprints, shrink_image
+from .io.images import load_image
 from .job import Job
-from .result_cache import ResultCache, save_cache
-from .runtime import choose_runtime, set_threads
-from .surface_extraction import extract_surface
-from .pair_weighting import PairPlan, plan_job_pairs
-from .ply import write_ply
-from .output_paths import write_set
-from .view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
+from .io.result_cache import ResultCache, save_cache
+from .network.runtime import choose_runtime, set_threads
+from .extraction.surface_extraction import extract_surface
+from .view_selection.planner import PairPlan, plan_job_pairs
+from .io.ply import write_ply
+from .io.output_paths import write_set
+from .view_selection.geometric import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
 from .empty_space import CoarsePass, cubes_near_points, occupied_points
-from .visibility import visibility_pairs
-from .volume import core_mask, cube_margin, make_grid, tile_cubes
-from .inference import optimise
-from .network_frame import InFrame, camera_up, choose_frame
-from .surfacenet import SurfaceNet
-from .weights import load_weights
+from .view_selection.visibility import visibility_pairs
+from .geometry.volume import core_mask, cube_margin, make_grid, tile_cubes
+from .network.inference import optimise
+from .network.network_frame import InFrame, camera_up, choose_frame
+from .network.surfacenet import SurfaceNet
+from .network.weights import load_weights
 
 
 @dataclass
@@ -474,7 +474,7 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
             for c, cand in zip(b_idx, results):
                 # A batch's cubes need not be consecutive (reused cubes lie between them): the
                 # reused rows before each cube go first, so the rows stay in cube order, which
-                # the extraction's cache-sized blocks rely on (thinning._cube_blocks).
+                # the extraction's cache-sized blocks rely on (ray_pooling._cube_blocks).
                 if kept:
                     kept.copy(spool, int(c), cube_done)
                 if cand is None:
@@ -594,7 +594,7 @@ def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=N
     log = log or (lambda m: None)
     progress = progress or (lambda *a: None)
     # Stages of the two runs get names of their own (pass1_network, pass2_network, ...), so
-    # that a progress bar keyed by stage (operators/worker_run.STAGE_SPANS) moves through
+    # that a progress bar keyed by stage (surfacenet_addon/worker_client.STAGE_SPANS) moves through
     # both; the second run's extraction and writing keep theirs.
     first_nv = min(options.first_pass_nv or job.params.nv, job.params.nv)
     first = _reconstruct_once(job, dataclasses.replace(options, pair_slots=first_nv),

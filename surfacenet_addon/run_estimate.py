@@ -1,4 +1,6 @@
-"""What a run will cost, printed before it starts (CLI and batch), for the processor in use.
+"""What a run will cost, before it starts, for the processor in use: the line the CLI and the
+batch script print (`describe`) and the figures the panel shows (`estimate`; the Reconstruct
+operator refuses a grid beyond MAX_VOXELS).
 
 The network's time is cubes × view pairs × seconds per (32³ cube, pair) for the device
 type and precision, taken from SECONDS_PER_CUBE_PAIR. The figures are upper bounds: early
@@ -8,8 +10,15 @@ only the cubes that hold first-run points. Standard library only (Blender import
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
-from .cpu_features import cpu_flags, native_bf16
+from .network.cpu_features import cpu_flags, native_bf16
+
+#: Largest grid accepted: voxel indices and pixel indices are int32 in the result cache
+#: (volume.MAX_GRID_VOXELS, which the backend enforces).
+MAX_VOXELS = 2**31 - 1
+#: Rough backend baseline: interpreter, torch and the network's weights.
+BASE_BYTES = 600 * 2**20
 
 #: Seconds per 32³ cube and view pair of the optimised SurfaceNet at the shipped width
 #: (inference.optimise), by (device type, precision). A 64³ cube costs 8×.
@@ -54,9 +63,10 @@ def default_precision(kind: str) -> str:
 def grid_and_cubes(bbox, voxel_size: float, cube_size: int = 32) -> tuple[tuple[int, int, int], int]:
     """(voxels along x, y, z) of the grid and the number of cubes that tile it."""
     ext = [float(bbox[i + 3]) - float(bbox[i]) for i in range(3)]
-    grid = tuple(max(1, math.ceil(e / voxel_size - 1e-9)) for e in ext)
-    margin = max(1, (3 * cube_size) // 32)
-    core = cube_size - 2 * margin
+    grid = tuple(max(1, math.ceil(e / voxel_size - 1e-9)) for e in ext)  # as volume.make_grid
+    # volume.cube_margin's rounding (the reconstruction's), not (3 s) // 32: they differ for
+    # cube sizes that are not a multiple of 32 (s = 16: 2 against 1).
+    core = cube_size - 2 * max(1, round(cube_size * 3 / 32))
     cubes = 1
     for n in grid:
         cubes *= math.ceil(n / core)
@@ -80,7 +90,52 @@ def memory_bytes(grid, n_pairs: int, image_pixels: int, cube_size: int = 32) -> 
     return int(600 * 2**20 + network + image_pixels * 3 * 4 + 3 * candidates * (20 + 10 * n_pairs))
 
 
+@dataclass
+class Estimate:
+    """The size and cost of one reconstruction (what the panel shows)."""
+
+    grid: tuple[int, int, int]
+    """Voxels along x, y, z."""
+    voxels: int
+    """Total voxels of the grid."""
+    cubes: int
+    """Cubes of s³ voxels that tile the grid (cores of s − 2m voxels)."""
+    seconds: float
+    """Upper bound on the network time, every cube with n_pairs pairs."""
+    bytes: int
+    """Rough peak memory of the backend."""
+
+    @property
+    def too_large(self) -> bool:
+        return self.voxels > MAX_VOXELS
+
+
+def estimate(extent, voxel_size: float, cube_size: int = 32, n_pairs: int = 5, n_views: int = 0,
+             image_pixels: int = 0, device: str = "cpu") -> Estimate:
+    """extent: (3,) box edge lengths; n_pairs: view pairs run per cube (≥ N_v).
+
+    n_views and image_pixels (pixels of one image) add the images' memory. The figures are
+    rough: the backend rejects most cubes of empty space early, so the time is an upper
+    bound for a scene that fills its volume.
+    """
+    if voxel_size <= 0:
+        raise ValueError("voxel size must be positive")
+    grid, cubes = grid_and_cubes((0.0, 0.0, 0.0) + tuple(float(e) for e in extent), voxel_size, cube_size)
+    voxels = grid[0] * grid[1] * grid[2]
+    kind = device_kind(device)
+    seconds = network_seconds(cubes, n_pairs, kind, default_precision(kind), cube_size)
+    # Candidate voxels: a band a few voxels thick around surfaces as large as the box's faces.
+    nx, ny, nz = grid
+    candidates = min(voxels, 6 * (nx * ny + ny * nz + nx * nz))
+    cache = candidates * (20 + 10 * n_pairs)
+    # One batch of 8 cubes and pairs in the network: ~420 bf16 channels per voxel.
+    network = 8 * cube_size**3 * 420 * 2
+    images = n_views * image_pixels * 3 * 4
+    return Estimate(grid, voxels, cubes, seconds, int(BASE_BYTES + network + images + 3 * cache))
+
+
 def format_seconds(s: float) -> str:
+    """'45 s', '12 min', '3.4 h'."""
     if s < 90:
         return f"{s:.0f} s"
     if s < 90 * 60:
@@ -89,7 +144,18 @@ def format_seconds(s: float) -> str:
 
 
 def format_bytes(b: float) -> str:
+    """'512 MiB', '3.2 GiB'."""
     return f"{b / 2**20:.0f} MiB" if b < 2**30 else f"{b / 2**30:.1f} GiB"
+
+
+def format_count(n: int) -> str:
+    """'950', '12.3 k', '4.1 M', '2.0 G', '1.0e+15'."""
+    if n >= 1e12:
+        return f"{n:.1e}"
+    for div, unit in ((1e9, " G"), (1e6, " M"), (1e3, " k")):
+        if n >= div:
+            return f"{n / div:.1f}{unit}"
+    return str(n)
 
 
 def describe(bbox, voxel_size: float, cube_size: int, nv: int, first_pass_nv: int | None, visibility_pass: bool,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import InputError
-from .result_cache import ResultCache
+from .io.result_cache import ResultCache
 
 #: Fields every part must share exactly.
 _SHARED = ("voxel_size", "floor", "origin", "grid_shape", "cube_size", "cube_margin",

@@ -63,7 +63,7 @@ def run_worker(job_dir: str, out=None) -> int:
 
     try:
         from .job import load_job
-        from .output_paths import check_outputs
+        from .io.output_paths import check_outputs
 
         # The job and its outputs first: a bad job is refused before torch is even imported.
         job = load_job(job_dir)

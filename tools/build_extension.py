@@ -19,7 +19,9 @@ import zipfile
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: Paths the package must hold, and prefixes it must not.
 REQUIRED = ("blender_manifest.toml", "__init__.py", "operators/__init__.py", "panels/__init__.py",
-            "surfacenet_addon/__init__.py", "surfacenet_addon/worker.py")
+            "surfacenet_addon/__init__.py", "surfacenet_addon/worker.py", "surfacenet_addon/worker_client.py",
+            *(f"surfacenet_addon/{d}/__init__.py" for d in ("geometry", "io", "io/datasets", "network",
+                                                            "view_selection", "extraction", "training")))
 FORBIDDEN = (".venv/", ".venv-backend/", "tests/", "docs/", ".git/", "build/", "demo_out/", "runs/")
 
 

@@ -3,12 +3,13 @@ ground-truth surface voxels (from the scene's triangles). For calibrating early 
 import sys, copy, numpy as np, torch
 from surfacenet_addon.job import load_job
 from surfacenet_addon.pipeline import plan_cubes, _load_views
-from surfacenet_addon.view_pairs import PairRule, cube_test_points, pair_angles, view_coverage
-from surfacenet_addon.colored_voxel_cube import ViewStack
-from surfacenet_addon.pair_weighting import candidate_pairs
-from surfacenet_addon.view_embedding import cube_view_embeddings, load_view_pair_weights
-from surfacenet_addon.rejection import surface_voxels_per_cube
-from surfacenet_addon.volume import cube_margin
+from surfacenet_addon.view_selection.geometric import PairRule, cube_test_points, pair_angles, view_coverage
+from surfacenet_addon.network.colored_voxel_cube import ViewStack
+from surfacenet_addon.view_selection.weighting import candidate_pairs
+from surfacenet_addon.view_selection.embedding import cube_view_embeddings
+from surfacenet_addon.view_selection.models import load_view_pair_weights
+from surfacenet_addon.training.rejection_fit import surface_voxels_per_cube
+from surfacenet_addon.geometry.volume import cube_margin
 torch.set_num_threads(1)
 rng = np.random.default_rng(0)
 models = load_view_pair_weights(None)

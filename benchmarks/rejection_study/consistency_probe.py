@@ -17,12 +17,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from surfacenet_addon.colored_voxel_cube import ViewStack, build_grid_cvcs
+from surfacenet_addon.network.colored_voxel_cube import ViewStack, build_grid_cvcs
 from surfacenet_addon.job import load_job
 from surfacenet_addon.pipeline import _load_views, plan_cubes
-from surfacenet_addon.rejection import surface_voxels_per_cube
-from surfacenet_addon.view_pairs import PairRule
-from surfacenet_addon.volume import cube_margin, scaled_box
+from surfacenet_addon.training.rejection_fit import surface_voxels_per_cube
+from surfacenet_addon.view_selection.geometric import PairRule
+from surfacenet_addon.geometry.volume import cube_margin, scaled_box
 
 torch.set_num_threads(1)
 NCCS = (0.7, 0.8, 0.9)

@@ -1,12 +1,12 @@
 import sys, os, copy, numpy as np, torch, time
 from surfacenet_addon.job import load_job, Params
 from surfacenet_addon.pipeline import plan_cubes, reconstruct, RunOptions
-from surfacenet_addon.view_pairs import PairRule
-from surfacenet_addon.volume import cube_margin as _m
-from surfacenet_addon.surface_extraction import Extractor
-from surfacenet_addon.result_cache import save_cache, load_cache
-from surfacenet_addon.rejection import surface_voxels_per_cube
-from surfacenet_addon.volume import cube_margin, scaled_box
+from surfacenet_addon.view_selection.geometric import PairRule
+from surfacenet_addon.geometry.volume import cube_margin as _m
+from surfacenet_addon.extraction.surface_extraction import Extractor
+from surfacenet_addon.io.result_cache import save_cache, load_cache
+from surfacenet_addon.training.rejection_fit import surface_voxels_per_cube
+from surfacenet_addon.geometry.volume import cube_margin, scaled_box
 
 
 def coarse_job(job, factor, nv):

@@ -15,14 +15,14 @@ import sys
 import numpy as np
 import torch
 sys.path.insert(0, ".")
-from surfacenet_addon import pair_weighting, rejection
-from surfacenet_addon.colored_voxel_cube import ViewStack
-from surfacenet_addon.images import load_image
+from surfacenet_addon.view_selection import planner, rejection
+from surfacenet_addon.network.colored_voxel_cube import ViewStack
+from surfacenet_addon.io.images import load_image
 from surfacenet_addon.job import load_job
 from surfacenet_addon.pipeline import plan_cubes
-from surfacenet_addon.view_pairs import PairRule
-from surfacenet_addon.volume import cube_margin, scaled_box
-from surfacenet_addon.view_embedding import load_view_pair_weights
+from surfacenet_addon.view_selection.geometric import PairRule
+from surfacenet_addon.geometry.volume import cube_margin, scaled_box
+from surfacenet_addon.view_selection.models import load_view_pair_weights
 torch.set_num_threads(int(sys.argv[2]) if len(sys.argv) > 2 else 1)
 weights = sys.argv[1] if len(sys.argv) > 1 and sys.argv[1] != "shipped" else None
 if weights and weights.endswith(".ckpt"):  # an embedding checkpoint: the shipped file with this e
@@ -30,22 +30,22 @@ if weights and weights.endswith(".ckpt"):  # an embedding checkpoint: the shippe
 
     m = load_view_pair_weights(None)
     m.embedding.load_state_dict(torch.load(weights, weights_only=True)["model"])
-    from surfacenet_addon.view_embedding import save_view_pair_weights
+    from surfacenet_addon.view_selection.models import save_view_pair_weights
     weights = tempfile.mktemp(suffix=".pt"); save_view_pair_weights(weights, m)
 rec = []
 ANGLES = (0, 15, 25)
 last_theta = []
-orig_cp = pair_weighting.candidate_pairs
+orig_cp = planner.candidate_pairs
 def spy_cp(*a, **k):
     out = orig_cp(*a, **k); last_theta[:] = [out[1]]; return out
-pair_weighting.candidate_pairs = spy_cp
+planner.candidate_pairs = spy_cp
 orig = rejection.reject_cubes
 def spy(model, d, candidate, n_min=None, informative=None):
     ok = candidate & (informative if informative is not None else True)
     deg = torch.rad2deg(last_theta[0])
     rec.append(np.stack([torch.where(ok & (deg >= a), d, torch.full_like(d, 9.0)).min(1).values.numpy() for a in ANGLES], 1))
     return orig(model, d, candidate, n_min, informative)
-pair_weighting.reject_cubes = spy
+planner.reject_cubes = spy
 allm, allsurf = [], []
 for sc in ("scene_00", "scene_01", "scene_02"):
     job = load_job(f"runs/cycles_val/{sc}"); job.bbox = scaled_box(job.bbox, 3); job.params.nv = 6
@@ -54,7 +54,7 @@ for sc in ("scene_00", "scene_01", "scene_02"):
     imgs = [load_image(c.image_path, expected_size=(c.width, c.height)) for c in job.cameras]
     views = ViewStack(imgs, np.stack([c.K for c in job.cameras]), np.stack([c.R for c in job.cameras]), np.stack([c.t for c in job.cameras]))
     rec.clear()
-    plan = pair_weighting.plan_job_pairs(job.cameras, views, grid, origins, s, 6, (gp, gw), "learned", "learned", rejection=True, weights_path=weights)
+    plan = planner.plan_job_pairs(job.cameras, views, grid, origins, s, 6, (gp, gw), "learned", "learned", rejection=True, weights_path=weights)
     dm = np.concatenate(rec)
     assert len(dm) == len(origins), (len(dm), len(origins))
     surf = rejection.surface_voxels_per_cube(origins, grid.origin, grid.voxel_size, s, cube_margin(s), np.load(f"runs/rejection_study/{sc}_visible_x3.npy"), grid.shape)

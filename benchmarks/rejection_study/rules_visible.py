@@ -2,9 +2,9 @@
 import numpy as np
 from surfacenet_addon.job import load_job
 from surfacenet_addon.pipeline import plan_cubes
-from surfacenet_addon.view_pairs import PairRule
-from surfacenet_addon.rejection import surface_voxels_per_cube
-from surfacenet_addon.volume import cube_margin, scaled_box
+from surfacenet_addon.view_selection.geometric import PairRule
+from surfacenet_addon.training.rejection_fit import surface_voxels_per_cube
+from surfacenet_addon.geometry.volume import cube_margin, scaled_box
 z = np.load("runs/rejection_study/collect_scene_00_scene_01_scene_02.npz")
 data = []
 for sc in ("scene_00", "scene_01", "scene_02"):

@@ -7,13 +7,13 @@ import sys
 import numpy as np
 import torch
 
-from surfacenet_addon.colored_voxel_cube import ViewStack
+from surfacenet_addon.network.colored_voxel_cube import ViewStack
 from surfacenet_addon.job import load_job
-from surfacenet_addon.pair_weighting import plan_job_pairs
+from surfacenet_addon.view_selection.planner import plan_job_pairs
 from surfacenet_addon.pipeline import _load_views, plan_cubes
-from surfacenet_addon.rejection import surface_voxels_per_cube
-from surfacenet_addon.view_pairs import PairRule
-from surfacenet_addon.volume import cube_margin, scaled_box
+from surfacenet_addon.training.rejection_fit import surface_voxels_per_cube
+from surfacenet_addon.view_selection.geometric import PairRule
+from surfacenet_addon.geometry.volume import cube_margin, scaled_box
 
 torch.set_num_threads(1)
 for sc in sys.argv[1:]:

@@ -3,7 +3,7 @@ from mathutils.bvhtree import BVHTree
 sys.path.insert(0, "benchmarks"); sys.path.insert(0, ".")
 from cycles_scenes import sample_surface, visible_counts
 from surfacenet_addon.job import load_job
-from surfacenet_addon.volume import scaled_box
+from surfacenet_addon.geometry.volume import scaled_box
 for sc in sys.argv[1:]:
     tris = np.load(f"runs/rejection_study/{sc}_tris.npy")
     job = load_job(f"runs/cycles_val/{sc}/job.json")

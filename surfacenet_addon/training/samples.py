@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from ..colored_voxel_cube import ViewStack, build_cvcs, cube_centers, pair_input
+from ..network.colored_voxel_cube import ViewStack, build_cvcs, cube_centers, pair_input
 from .renderer import Renders, render
 from .scene_generator import Rig, Scene, distance_estimate, random_rig, random_rotation, random_scene
 

@@ -23,9 +23,9 @@ import time
 import torch
 import torch.nn.functional as F
 
-from ..runtime import choose_runtime
-from ..surfacenet import SurfaceNet, SurfaceNetConfig
-from ..weights import load_weights, save_weights
+from ..network.runtime import choose_runtime
+from ..network.surfacenet import SurfaceNet, SurfaceNetConfig
+from ..network.weights import load_weights, save_weights
 from .blender_samples import BlenderPool
 from .config import TrainConfig
 from .samples import RenderedScene, SampleConfig, augmented_views, cube_inputs, make_batch, make_scene, sample_cube

@@ -2,7 +2,7 @@
 project's generated scenes (scene_generator + renderer, seeds VIEW_PAIR_SEED + i, a range
 SurfaceNet training never draws; held-out checks use seeds ≥ HELD_OUT_SEED):
 
-1. e(·), the triplet embedding (view_embedding.py). A triplet is a surface point (a random
+1. e(·), the triplet embedding (embedding.py). A triplet is a surface point (a random
    rendered pixel back-projected) seen unoccluded by views a and b: the anchor and positive
    are its patches in a and b; the negative is the patch of a third visible view (possibly a
    or b) shifted by 1/4 to 3/4 of the patch side. Augmentation: per-patch illumination
@@ -18,7 +18,7 @@ SurfaceNet training never draws; held-out checks use seeds ≥ HELD_OUT_SEED):
    the distance d_max at which p = 0.5 are chosen to skip the most empty cubes while no cube
    holding surface (a reference point in its core) is lost, plus a margin of 0.05 on d_max;
    the fitted slope is kept, the bias moved.
-3. r(θ, d, e_i, e_j) (pair_weighting.py), after SurfaceNet and e: for training cubes (the
+3. r(θ, d, e_i, e_j) (weighting.py), after SurfaceNet and e: for training cubes (the
    SurfaceNet training distribution: centre within ±1/4 cube of a surface point, axis-aligned
    grids), K candidate pairs among all views the cube projects into (occluded ones included)
    with θ in the candidate range; SurfaceNet (the best checkpoint, weights.load_weights)
@@ -34,7 +34,7 @@ SurfaceNet training never draws; held-out checks use seeds ≥ HELD_OUT_SEED):
     nice -n 19 python -m surfacenet_addon.training.view_pairs_training OUT.pt \
         [--surfacenet runs/main/best.pt] [--minutes 8] [--scenes 40] [--r-cubes 240]
 
-Writes OUT.pt (view_embedding.save_view_pair_weights, fp16) and OUT.json (the figures).
+Writes OUT.pt (models.save_view_pair_weights, fp16) and OUT.json (the figures).
 Checkpoints the embedding every minute to OUT.embedding.ckpt (resumed with --resume).
 """
 from __future__ import annotations
@@ -51,10 +51,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..pair_weighting import PairWeightConfig, PairWeightNet, cube_softmax
-from ..rejection import RejectionModel, fit_logistic
-from ..view_embedding import EmbeddingConfig, PatchSampler, ViewEmbedding, ViewPairModels, embed, save_view_pair_weights
-from ..view_pairs import PairRule
+from ..view_selection.weighting import PairWeightConfig, PairWeightNet, cube_softmax
+from ..view_selection.rejection import RejectionModel
+from .rejection_fit import fit_logistic
+from ..view_selection.embedding import EmbeddingConfig, PatchSampler, ViewEmbedding, embed
+from ..view_selection.models import ViewPairModels, save_view_pair_weights
+from ..view_selection.geometric import PairRule
 from .samples import Cube, RenderedScene, SampleConfig, _local_grid, augmented_views, cube_inputs, in_image, make_scene, visibility
 from .renderer import Renders
 from .scene_generator import distance_estimate, random_rig, random_scene
@@ -346,16 +348,17 @@ def calibration_rows(net, work_dir: str, scenes=CALIBRATION_SCENES, rule: PairRu
     """Per cube of each calibration scene (synthetic_scene.write_scene, the pipeline's own
     tiling and candidate pairs): its surface voxel count and its three smallest candidate
     distances (9 where fewer candidates). → (C, 4) array [surface voxels, d1, d2, d3]."""
-    from ..colored_voxel_cube import ViewStack
-    from ..images import load_image
+    from ..network.colored_voxel_cube import ViewStack
+    from ..io.images import load_image
     from ..job import load_job
-    from ..pair_weighting import candidate_pairs
+    from ..view_selection.weighting import candidate_pairs
     from ..pipeline import plan_cubes
-    from ..rejection import informative_pairs, surface_voxels_per_cube
-    from ..synthetic_scene import write_scene
-    from ..view_embedding import cube_view_embeddings
-    from ..view_pairs import cube_test_points, pair_angles, spread_views, view_coverage
-    from ..volume import cube_margin
+    from ..view_selection.rejection import informative_pairs
+    from .rejection_fit import surface_voxels_per_cube
+    from .synthetic_scene import write_scene
+    from ..view_selection.embedding import cube_view_embeddings
+    from ..view_selection.geometric import cube_test_points, pair_angles, spread_views, view_coverage
+    from ..geometry.volume import cube_margin
 
     rows = []
     for seed, n_views, size, vox in scenes:
@@ -670,7 +673,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     if a.recalibrate:
-        from ..view_embedding import load_view_pair_weights
+        from ..view_selection.models import load_view_pair_weights
 
         models = load_view_pair_weights(a.out)
         fitted = models.meta.get("rejection", {}).get("calibration", {}).get("fitted_d_max", models.rejection.d_max)
@@ -695,7 +698,7 @@ def main(argv=None) -> int:
     state = torch.load(ckpt, weights_only=True) if (a.resume or a.skip_embedding) and os.path.exists(ckpt) else None
     previous = None
     if a.embedding_from:
-        from ..view_embedding import load_view_pair_weights
+        from ..view_selection.models import load_view_pair_weights
 
         previous = load_view_pair_weights(a.embedding_from)
         net, rej = previous.embedding, previous.rejection
@@ -717,8 +720,8 @@ def main(argv=None) -> int:
     surfacenet, runtime, target = None, None, "visibility-proxy"
     reuse = bool(a.r_data) and os.path.exists(a.r_data)  # SurfaceNet's predictions are in it already
     if a.surfacenet and os.path.exists(a.surfacenet) and not reuse:
-        from ..runtime import choose_runtime
-        from ..weights import load_weights
+        from ..network.runtime import choose_runtime
+        from ..network.weights import load_weights
 
         runtime = choose_runtime("cpu")
         surfacenet, meta = load_weights(a.surfacenet)

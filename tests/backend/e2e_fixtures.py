@@ -5,9 +5,9 @@ import numpy as np
 import torch
 
 from surfacenet_addon.job import Job, Params, load_job
-from surfacenet_addon.surfacenet import SurfaceNet, SurfaceNetConfig
-from surfacenet_addon.synthetic_scene import write_scene
-from surfacenet_addon.weights import save_weights
+from surfacenet_addon.network.surfacenet import SurfaceNet, SurfaceNetConfig
+from surfacenet_addon.training.synthetic_scene import write_scene
+from surfacenet_addon.network.weights import save_weights
 
 
 def tiny_scene(root, n_views=8, size=(96, 72), voxel_size=0.08, visibility_pass=False) -> Job:

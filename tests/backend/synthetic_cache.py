@@ -16,7 +16,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
-from surfacenet_addon.result_cache import ResultCache  # noqa: E402
+from surfacenet_addon.io.result_cache import ResultCache  # noqa: E402
 
 
 def synthetic_cache(

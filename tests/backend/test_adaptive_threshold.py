@@ -9,8 +9,8 @@ import pytest
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from synthetic_cache import synthetic_cache  # noqa: E402
 
-from surfacenet_addon import adaptive_threshold as at  # noqa: E402
-from surfacenet_addon.fusion import fuse  # noqa: E402
+from surfacenet_addon.extraction import adaptive_threshold as at  # noqa: E402
+from surfacenet_addon.extraction.fusion import fuse  # noqa: E402
 
 
 def _setup(seed, cubes=(3, 2, 2), keep=0.8, gamma_passes=0.8):

@@ -4,8 +4,8 @@ import json
 import torch
 
 from surfacenet_addon import bench
-from surfacenet_addon.runtime import cpu_capability
-from surfacenet_addon.surfacenet import SurfaceNetConfig
+from surfacenet_addon.network.runtime import cpu_capability
+from surfacenet_addon.network.surfacenet import SurfaceNetConfig
 
 
 def test_flops_from_layer_shapes_match_the_paper_and_a_hand_count():

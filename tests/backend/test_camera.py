@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from surfacenet_addon.camera import Camera, project
+from surfacenet_addon.geometry.camera import Camera, project
 from surfacenet_addon.errors import InputError
 
 # Hand-made camera: fx = 100, fy = 200, principal point (50, 40); R turns 90° about z

@@ -9,8 +9,9 @@ import pytest
 
 from conftest import shared_dataset
 from e2e_fixtures import tiny_scene, untrained_weights
-from surfacenet_addon import cli, weights
-from surfacenet_addon.ply import read_ply
+from surfacenet_addon import cli
+from surfacenet_addon.network import weights
+from surfacenet_addon.io.ply import read_ply
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 

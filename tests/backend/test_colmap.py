@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from e2e_fixtures import tiny_scene
-from surfacenet_addon.datasets import guess_format, load_dataset
+from surfacenet_addon.io.datasets import guess_format, load_dataset
 from surfacenet_addon.errors import InputError
-from surfacenet_addon.ply import read_ply
+from surfacenet_addon.io.ply import read_ply
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 MODEL_IDS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 1, "SIMPLE_RADIAL": 2, "OPENCV": 4, "OPENCV_FISHEYE": 5}

@@ -2,7 +2,7 @@
 import numpy as np
 import torch
 
-from surfacenet_addon.colored_voxel_cube import ViewStack, build_cvcs, cube_centers, subtract_cube_mean
+from surfacenet_addon.network.colored_voxel_cube import ViewStack, build_cvcs, cube_centers, subtract_cube_mean
 
 
 def _bilinear(img, u, v):
@@ -81,7 +81,7 @@ def test_mean_subtraction_zeroes_mean_over_valid_voxels():
 
 
 def test_grid_fast_path_matches_general_path():
-    from surfacenet_addon.colored_voxel_cube import build_grid_cvcs
+    from surfacenet_addon.network.colored_voxel_cube import build_grid_cvcs
 
     rng = np.random.default_rng(2)
     imgs, K, R, t = _views(rng)

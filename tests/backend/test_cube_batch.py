@@ -4,9 +4,9 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
-from surfacenet_addon import colored_voxel_cube as cvc_mod
-from surfacenet_addon.cube_batch import CANDIDATE_FLOOR, process_batch
-from surfacenet_addon.runtime import choose_runtime
+from surfacenet_addon.network import colored_voxel_cube as cvc_mod
+from surfacenet_addon.network.cube_batch import CANDIDATE_FLOOR, process_batch
+from surfacenet_addon.network.runtime import choose_runtime
 
 
 class _Stripes(torch.nn.Module):

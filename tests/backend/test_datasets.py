@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from conftest import shared_dataset
 
-from surfacenet_addon.camera import Camera
-from surfacenet_addon.datasets import READERS, Dataset, guess_format, load_dataset
-from surfacenet_addon.datasets.dtu import decompose_projection
+from surfacenet_addon.geometry.camera import Camera
+from surfacenet_addon.io.datasets import READERS, Dataset, guess_format, load_dataset
+from surfacenet_addon.io.datasets.dtu import decompose_projection
 from surfacenet_addon.errors import InputError
-from surfacenet_addon.images import load_image_with_alpha
+from surfacenet_addon.io.images import load_image_with_alpha
 from surfacenet_addon.job import Job
 
 

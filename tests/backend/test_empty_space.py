@@ -7,7 +7,7 @@ import pytest
 from surfacenet_addon.empty_space import CoarsePass, cubes_near_points, occupied_points
 from surfacenet_addon.job import job_from_json
 from surfacenet_addon.pipeline import RunOptions, reconstruct
-from surfacenet_addon.volume import make_grid, tile_cubes
+from surfacenet_addon.geometry.volume import make_grid, tile_cubes
 
 from e2e_fixtures import tiny_scene
 

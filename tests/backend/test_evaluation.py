@@ -6,7 +6,7 @@ import pytest
 
 from surfacenet_addon.errors import InputError
 from surfacenet_addon.evaluation import evaluate_points, load_reference, thin_points
-from surfacenet_addon.ply import write_ply
+from surfacenet_addon.io.ply import write_ply
 
 
 def plane(n=10, step=1.0, z=0.0):

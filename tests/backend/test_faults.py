@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 from e2e_fixtures import tiny_scene, untrained_weights
-from surfacenet_addon import output_paths
-from surfacenet_addon.camera import Camera
+from surfacenet_addon.io import output_paths
+from surfacenet_addon.geometry.camera import Camera
 from surfacenet_addon.errors import InputError
 from surfacenet_addon.events import decode
-from surfacenet_addon.image_intrinsics import fit_intrinsics
+from surfacenet_addon.io.image_intrinsics import fit_intrinsics
 from surfacenet_addon.job import job_from_json
 from surfacenet_addon.run_estimate import describe, network_seconds
 
@@ -518,7 +518,7 @@ def test_signal_during_the_write_stage_writes_all_or_nothing(tmp_path):
     """write_set with the real PLY and cache writers and a real SIGTERM, handled as the CLI
     does (KeyboardInterrupt): during the writes nothing is left; during the renames it is
     held back until all are in place, and the interrupt says what was written."""
-    from surfacenet_addon.ply import write_ply
+    from surfacenet_addon.io.ply import write_ply
 
     def on_term(signum, frame):
         raise KeyboardInterrupt
@@ -581,7 +581,7 @@ def test_output_checks_accept_an_earlier_result_and_a_new_folder(tmp_path):
 
 # ----------------------------------------------------------------------------- leftovers
 def test_job_folders_are_per_user_and_old_ones_are_cleaned(tmp_path, monkeypatch):
-    from surfacenet_addon import cache_folders
+    from surfacenet_addon.io import cache_folders
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     folder = cache_folders.user_cache_dir()

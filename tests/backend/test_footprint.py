@@ -5,9 +5,15 @@ import numpy as np
 import pytest
 
 from e2e_fixtures import tiny_scene, untrained_weights
-from surfacenet_addon.camera import Camera, pixel_ids, project
-from surfacenet_addon.footprint import (TRAINED_FOOTPRINT_MAX, match_footprints, scaled_camera, shrink_factor,
-                                        shrink_image, voxel_footprint)
+from surfacenet_addon.geometry.camera import Camera, pixel_ids, project
+from surfacenet_addon.geometry.footprint import (
+    TRAINED_FOOTPRINT_MAX,
+    match_footprints,
+    scaled_camera,
+    shrink_factor,
+    shrink_image,
+    voxel_footprint,
+)
 from surfacenet_addon.pipeline import RunOptions, reconstruct
 
 
@@ -72,7 +78,7 @@ def test_a_coarse_voxel_runs_on_shrunk_photos(tmp_path):
 
 
 def test_the_panel_note_says_the_footprint_and_warns_below_a_pixel():
-    from surfacenet_addon.footprint import footprint_note
+    from surfacenet_addon.geometry.footprint import footprint_note
 
     cams = [_camera(f=100.0), _camera(f=120.0), _camera(f=400.0)]
     line, warning = footprint_note(cams, [0, 0, 2.0], 0.1)  # 5, 6 and 20 px: median 6

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from surfacenet_addon.fusion import fuse
+from surfacenet_addon.extraction.fusion import fuse
 
 
 def naive_fuse(probs, weights, nv):

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from surfacenet_addon.errors import InputError
-from surfacenet_addon.images import image_has_alpha, image_size, load_image, load_image_with_alpha
+from surfacenet_addon.io.image_headers import header_size, image_format, read_header
+from surfacenet_addon.io.images import image_has_alpha, image_size, load_image, load_image_with_alpha
 
 
 def write(path, img, *params):
@@ -106,6 +107,20 @@ def test_size_mismatch_names_both_sizes(tmp_path):
 def test_image_size(tmp_path, name, params):
     path = write(tmp_path / name, np.full((37, 53, 3), 128, np.uint8), *params)
     assert image_size(path) == (53, 37)
+
+
+@pytest.mark.parametrize("name, fmt", [("a.png", "png"), ("b.jpg", "jpeg"), ("c.bmp", "bmp"), ("d.webp", "webp"),
+                                       ("e.tif", "tiff")])
+def test_header_parser_blender_reads(tmp_path, name, fmt):
+    """The one header parser (Blender's scene reader uses it too): every format the backend
+    reads, sizes from the header alone, channels where the header says them."""
+    path = write(tmp_path / name, np.full((37, 53, 3), 128, np.uint8))
+    assert image_format(path) == fmt
+    assert header_size(path) == (53, 37)
+    assert read_header(path)[3] == (3 if fmt in ("png", "jpeg") else None)
+    junk = tmp_path / "junk.png"
+    junk.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(8))
+    assert header_size(str(junk)) is None
 
 
 def test_jpeg_size_skips_large_segments(tmp_path):

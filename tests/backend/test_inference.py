@@ -3,10 +3,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from surfacenet_addon.inference import FusedSurfaceNet, _FoldedConv, mkldnn_fusion_available, optimise
+from surfacenet_addon.network.inference import FusedSurfaceNet, _FoldedConv, mkldnn_fusion_available, optimise
 from surfacenet_addon.errors import InputError
-from surfacenet_addon.runtime import Runtime, choose_runtime, cpu_capability
-from surfacenet_addon.surfacenet import SurfaceNet, SurfaceNetConfig, _bn_conv
+from surfacenet_addon.network.runtime import Runtime, choose_runtime, cpu_capability
+from surfacenet_addon.network.surfacenet import SurfaceNet, SurfaceNetConfig, _bn_conv
 
 needs_fusion = pytest.mark.skipif(not mkldnn_fusion_available(), reason="torch build without oneDNN fused convolutions")
 

@@ -8,7 +8,7 @@ import pytest
 
 from e2e_fixtures import tiny_scene, untrained_weights
 from surfacenet_addon import pipeline
-from surfacenet_addon.candidate_spool import COLUMNS, CandidateSpool, row_bytes
+from surfacenet_addon.io.candidate_spool import COLUMNS, CandidateSpool, row_bytes
 from surfacenet_addon.errors import Cancelled, ResourceError
 from surfacenet_addon.pipeline import RunOptions, reconstruct
 
@@ -235,7 +235,7 @@ def test_a_large_empty_volume_is_not_refused_up_front():
 
 def test_plan_cubes_gives_the_same_plan_in_any_chunks(scene, monkeypatch):
     root, job = scene
-    from surfacenet_addon.view_pairs import PairRule
+    from surfacenet_addon.view_selection.geometric import PairRule
 
     whole = pipeline.plan_cubes(job, PairRule())
     monkeypatch.setattr(pipeline, "PLAN_CHUNK", 3)

@@ -3,14 +3,14 @@
 import numpy as np
 
 from surfacenet_addon.job import Params
-from surfacenet_addon.ply import read_ply
-from surfacenet_addon.surface_mesh import surface_mesh
+from surfacenet_addon.io.ply import read_ply
+from surfacenet_addon.extraction.surface_mesh import surface_mesh
 from test_surface_mesh import _sphere_cache
 
 
 def test_merge_writes_the_mesh_and_refuses_a_shared_path(tmp_path, capsys):
     from surfacenet_addon import cli
-    from surfacenet_addon.result_cache import save_cache
+    from surfacenet_addon.io.result_cache import save_cache
 
     part = str(tmp_path / "part.npz")
     save_cache(_sphere_cache(), part)

@@ -4,12 +4,18 @@ import numpy as np
 import pytest
 import torch
 
-from surfacenet_addon.camera import Camera
+from surfacenet_addon.geometry.camera import Camera
 from surfacenet_addon.errors import InputError
-from surfacenet_addon.network_frame import (UP_CHOICES, InFrame, axis_vector, choose_frame, frame_for_up,
-                                            turn_world)
+from surfacenet_addon.network.network_frame import (
+    UP_CHOICES,
+    InFrame,
+    axis_vector,
+    choose_frame,
+    frame_for_up,
+    turn_world,
+)
 from surfacenet_addon.pipeline import RunOptions, reconstruct
-from surfacenet_addon.surfacenet import SurfaceNet, SurfaceNetConfig
+from surfacenet_addon.network.surfacenet import SurfaceNet, SurfaceNetConfig
 
 from e2e_fixtures import tiny_scene
 

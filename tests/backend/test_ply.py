@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from surfacenet_addon.errors import InputError
-from surfacenet_addon.ply import read_ply, write_ply
+from surfacenet_addon.io.ply import read_ply, write_ply
 
 
 def _cloud(n=257, seed=0):

@@ -33,10 +33,10 @@ COMMON = ["--precision", "fp32", "--threads", "1", "--quiet"]
 def run_cases(tmp: str) -> dict:
     """Render the scene, run the three cases, return their points, colours and mesh."""
     sys.path.insert(0, ROOT)
-    from surfacenet_addon.ply import read_ply
+    from surfacenet_addon.io.ply import read_ply
     env = dict(os.environ, PYTHONPATH=ROOT)
     scene = os.path.join(tmp, "scene")
-    subprocess.run([sys.executable, "-c", "import sys; from surfacenet_addon.synthetic_scene import write_scene; "
+    subprocess.run([sys.executable, "-c", "import sys; from surfacenet_addon.training.synthetic_scene import write_scene; "
                     "write_scene(sys.argv[1], n_views=8, size=(96, 72), voxel_size=0.08)", scene],
                    check=True, env=env, cwd=ROOT)
     out = os.path.join(tmp, "out")

@@ -11,7 +11,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from synthetic_cache import synthetic_cache  # noqa: E402
 
 from surfacenet_addon.errors import InputError  # noqa: E402
-from surfacenet_addon.result_cache import CACHE_VERSION, ResultCache, load_cache, save_cache  # noqa: E402
+from surfacenet_addon.io.result_cache import CACHE_VERSION, ResultCache, load_cache, save_cache  # noqa: E402
 
 KEYS = {
     "version", "voxel_size", "floor", "origin", "grid_shape", "cube_size", "cube_margin", "cube_origins",

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from surfacenet_addon.errors import InputError
-from surfacenet_addon.runtime import choose_runtime, cpu_capability, cpu_flags, mps_available, resolve_device
+from surfacenet_addon.network.runtime import choose_runtime, cpu_capability, cpu_flags, mps_available, resolve_device
 
 # Flag sets as /proc/cpuinfo lists them (abridged) for the kinds of CPU users have.
 AVX2_LAPTOP = {"sse4_2", "avx", "avx2", "fma", "f16c"}
@@ -74,7 +74,8 @@ def test_gpus_this_build_lacks_are_refused_and_auto_falls_back_to_the_cpu():
 def test_the_flags_come_from_cpuinfo_and_the_estimate_reads_them_the_same_way(tmp_path):
     """cpu_features is what both the backend (runtime) and Blender's estimate (run_estimate)
     read: one cpuinfo, one answer."""
-    from surfacenet_addon import cpu_features, run_estimate
+    from surfacenet_addon.network import cpu_features
+    from surfacenet_addon import run_estimate
 
     info = tmp_path / "cpuinfo"
     info.write_text("processor\t: 0\nmodel name\t: Test CPU\nflags\t\t: fpu sse4_2 avx avx2 fma\n\n"

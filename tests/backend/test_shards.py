@@ -8,8 +8,8 @@ from e2e_fixtures import tiny_scene, untrained_weights
 from surfacenet_addon import cli
 from surfacenet_addon.errors import InputError
 from surfacenet_addon.pipeline import RunOptions, reconstruct
-from surfacenet_addon.ply import read_ply
-from surfacenet_addon.result_cache import load_cache, save_cache
+from surfacenet_addon.io.ply import read_ply
+from surfacenet_addon.io.result_cache import load_cache, save_cache
 from surfacenet_addon.shards import merge_caches
 
 

@@ -3,11 +3,11 @@ documents ("Test figure") on a small held-out set of generated cubes that the te
 import pytest
 import torch
 
-from surfacenet_addon.runtime import choose_runtime
+from surfacenet_addon.network.runtime import choose_runtime
 from surfacenet_addon.training.config import TrainConfig
 from surfacenet_addon.training.samples import SampleConfig
 from surfacenet_addon.training.train import VAL_SEED, trivial_baselines, validate, validation_set
-from surfacenet_addon.weights import default_weights_path, load_weights
+from surfacenet_addon.network.weights import default_weights_path, load_weights
 
 #: F at τ = 0.7 (1-voxel tolerance, 3 pairs fused) of the shipped weights on the cubes below,
 #: as docs/MODEL_CARD.md states it. bf16 kernels differ slightly between CPUs, hence the slack.

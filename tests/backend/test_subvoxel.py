@@ -8,9 +8,9 @@ import pytest
 
 from synthetic_cache import synthetic_cache
 from surfacenet_addon.job import Params
-from surfacenet_addon.result_cache import ResultCache
-from surfacenet_addon.subvoxel import centroid_offsets
-from surfacenet_addon.surface_extraction import Extractor
+from surfacenet_addon.io.result_cache import ResultCache
+from surfacenet_addon.extraction.subvoxel import centroid_offsets
+from surfacenet_addon.extraction.surface_extraction import Extractor
 
 
 def _dense_cube(p: np.ndarray, origin=(0, 0, 0)):
@@ -97,7 +97,7 @@ def test_subvoxel_points_lie_closer_to_a_tilted_plane():
 
 
 def test_live_and_one_shot_extraction_agree():
-    from surfacenet_addon.surface_extraction import extract_surface
+    from surfacenet_addon.extraction.surface_extraction import extract_surface
 
     cache = synthetic_cache(seed=3, cubes=(2, 2, 1))
     ex = Extractor(cache)

@@ -9,11 +9,11 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from synthetic_cache import synthetic_cache  # noqa: E402
 
 from surfacenet_addon.errors import InputError  # noqa: E402
-from surfacenet_addon.fusion import fuse  # noqa: E402
+from surfacenet_addon.extraction.fusion import fuse  # noqa: E402
 from surfacenet_addon.job import Params  # noqa: E402
-from surfacenet_addon.result_cache import ResultCache  # noqa: E402
-from surfacenet_addon.surface_extraction import Extractor, extract_surface  # noqa: E402
-from surfacenet_addon.thinning import thin  # noqa: E402
+from surfacenet_addon.io.result_cache import ResultCache  # noqa: E402
+from surfacenet_addon.extraction.surface_extraction import Extractor, extract_surface  # noqa: E402
+from surfacenet_addon.extraction.ray_pooling import threshold_and_pool  # noqa: E402
 
 
 def hand_cache():
@@ -129,10 +129,10 @@ def test_extraction_matches_the_stages(seed):
     for nv, gamma in ((3, 0.5), (2, 0.8), (1, 0.0)):
         p = fuse(cache.voxel_pair_probs, cache.cube_pair_weights, nv, voxel_cube=cache.voxel_cube)
         s = extract_surface(cache, Params(tau=0.6, gamma=gamma, nv=nv))
-        want = thin(p, cache.voxel_cube, cache.voxel_rays, pairs, nv, 0.6, gamma) & cache.voxel_core
+        want = threshold_and_pool(p, cache.voxel_cube, cache.voxel_rays, pairs, nv, 0.6, gamma) & cache.voxel_core
         np.testing.assert_array_equal(s.rows, np.flatnonzero(want))
         sa = extract_surface(cache, Params(gamma=gamma, nv=nv, beta=6.0))
-        want = thin(p, cache.voxel_cube, cache.voxel_rays, pairs, nv, sa.thresholds, gamma) & cache.voxel_core
+        want = threshold_and_pool(p, cache.voxel_cube, cache.voxel_rays, pairs, nv, sa.thresholds, gamma) & cache.voxel_core
         np.testing.assert_array_equal(sa.rows, np.flatnonzero(want))
         # every grid voxel at most once, only core rows
         assert len(np.unique(s.points, axis=0)) == len(s)
@@ -173,7 +173,7 @@ def test_post_processing_imports_only_numpy():
 
     code = (
         "import sys\n"
-        "import surfacenet_addon.surface_extraction, surfacenet_addon.ply, surfacenet_addon.result_cache\n"
+        "import surfacenet_addon.extraction.surface_extraction, surfacenet_addon.io.ply, surfacenet_addon.io.result_cache\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'torch', 'cv2', 'bpy')))\n"
     )
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

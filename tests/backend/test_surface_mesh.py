@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from surfacenet_addon.job import Params
-from surfacenet_addon.ply import read_ply, write_mesh_ply
-from surfacenet_addon.result_cache import ResultCache
-from surfacenet_addon.surface_extraction import Extractor
-from surfacenet_addon.surface_mesh import MeshBuilder, MeshSettings, surface_mesh, surface_nets
+from surfacenet_addon.io.ply import read_ply, write_mesh_ply
+from surfacenet_addon.io.result_cache import ResultCache
+from surfacenet_addon.extraction.surface_extraction import Extractor
+from surfacenet_addon.extraction.surface_mesh import MeshBuilder, MeshSettings, surface_mesh, surface_nets
 
 CENTRE = np.array([16.3, 15.8, 16.1])
 RADIUS = 9.0

@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from surfacenet_addon.surfacenet import SurfaceNet, SurfaceNetConfig, layer_shapes
+from surfacenet_addon.network.surfacenet import SurfaceNet, SurfaceNetConfig, layer_shapes
 
 
 @pytest.mark.parametrize("s", [32, 64])

@@ -8,15 +8,15 @@ import pytest
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from synthetic_cache import synthetic_cache  # noqa: E402
 
-from surfacenet_addon import thinning  # noqa: E402
-from surfacenet_addon.fusion import fuse  # noqa: E402
-from surfacenet_addon.thinning import (  # noqa: E402
+from surfacenet_addon.extraction import ray_pooling  # noqa: E402
+from surfacenet_addon.extraction.fusion import fuse  # noqa: E402
+from surfacenet_addon.extraction.ray_pooling import (
     cube_views,
     pooled_votes,
     ray_groups,
     ray_votes,
     surface_mask,
-    thin,
+    threshold_and_pool,
     vote_fraction,
 )
 
@@ -93,7 +93,7 @@ def test_blocked_groups_and_votes_match_brute_force(block_rows, vote_block, monk
     # ray_groups cuts the rows into blocks of whole cubes and pooled_votes its rays into
     # blocks of entries; any cut must give the votes of the brute force, shuffled rows too
     # (their cubes are not contiguous: one block).
-    monkeypatch.setattr(thinning, "VOTE_BLOCK", vote_block)
+    monkeypatch.setattr(ray_pooling, "VOTE_BLOCK", vote_block)
     cache = synthetic_cache(7, cubes=(3, 2, 1), s=6, m=1, P=3, V=5, ties=4, keep=0.8)
     pairs = _masked_pairs(cache)
     perm = np.random.default_rng(7).permutation(len(cache.voxel_cube))
@@ -112,8 +112,8 @@ def test_threaded_grouping_equals_one_thread(monkeypatch):
     pairs = _masked_pairs(cache)
     out = {}
     for threads in (1, 4):
-        monkeypatch.setattr(thinning, "MAX_GROUP_THREADS", threads)
-        monkeypatch.setattr(thinning.os, "cpu_count", lambda: 4)
+        monkeypatch.setattr(ray_pooling, "MAX_GROUP_THREADS", threads)
+        monkeypatch.setattr(ray_pooling.os, "cpu_count", lambda: 4)
         out[threads] = ray_groups(cache.voxel_cube, cache.voxel_rays, pairs, _block_rows=20)
     for j in range(len(out[1].rows)):
         np.testing.assert_array_equal(out[1].rows[j], out[4].rows[j])
@@ -132,7 +132,7 @@ def test_thin_matches_brute_force_with_per_cube_tau(seed):
     ref_votes, ref_n = brute_votes(p, cache.voxel_cube, cache.voxel_rays, pairs, nv)
     for tau in (0.5, rng.uniform(0.3, 0.8, cache.n_cubes)):
         for gamma in (0.0, 0.25, 0.5, 0.8, 1.0):
-            got = thin(p, cache.voxel_cube, cache.voxel_rays, pairs, nv, tau, gamma)
+            got = threshold_and_pool(p, cache.voxel_cube, cache.voxel_rays, pairs, nv, tau, gamma)
             want = brute_surface(p, ref_votes, ref_n, cache.voxel_cube, tau, gamma)
             np.testing.assert_array_equal(got, want)
 

@@ -15,7 +15,7 @@ from surfacenet_addon.training.scene_generator import SPHERE, Rig, Scene, look_a
 from surfacenet_addon.training.train import (
     Trainer, balanced_bce, main, prf, surface_counts, train_step, trivial_baselines, validate, validation_set,
 )
-from surfacenet_addon.weights import load_weights
+from surfacenet_addon.network.weights import load_weights
 
 
 @pytest.fixture(autouse=True)
@@ -178,7 +178,7 @@ def test_init_from_weights_starts_a_fresh_run_from_that_network(tmp_path):
     cfg = small_config(batch=2, steps=10)
     a = Trainer(cfg, None, "cpu")
     a.step_once()
-    from surfacenet_addon.weights import save_weights
+    from surfacenet_addon.network.weights import save_weights
     path = str(tmp_path / "w.pt")
     save_weights(path, a.net, half=False)
     b = Trainer(cfg, None, "cpu")

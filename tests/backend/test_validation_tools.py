@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from surfacenet_addon.camera import Camera
+from surfacenet_addon.geometry.camera import Camera
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -182,8 +182,8 @@ def test_ablate_cache_rethresholds_without_the_network(tmp_path):
     from synthetic_cache import synthetic_cache
 
     from surfacenet_addon.job import Params
-    from surfacenet_addon.result_cache import save_cache
-    from surfacenet_addon.surface_extraction import extract_surface
+    from surfacenet_addon.io.result_cache import save_cache
+    from surfacenet_addon.extraction.surface_extraction import extract_surface
 
     cache = synthetic_cache(seed=3, cubes=(2, 2, 1), s=8, m=1, P=3)
     path = str(tmp_path / "c.npz")
@@ -301,7 +301,7 @@ def test_validate_runs_all_methods_on_a_tiny_scene(tmp_path, capsys):
 
 
 def test_validate_refuses_without_weights_or_scenes(tmp_path, capsys, monkeypatch):
-    import surfacenet_addon.weights as w
+    import surfacenet_addon.network.weights as w
 
     monkeypatch.setattr(w, "SHIPPED_WEIGHTS", str(tmp_path / "none.pt"))
     assert V.main(["--scenes", str(tmp_path)]) == 2

@@ -1,6 +1,6 @@
 import numpy as np
 
-from surfacenet_addon.view_pairs import PairRule, pair_angles, select_pairs, spread_views, view_coverage
+from surfacenet_addon.view_selection.geometric import PairRule, pair_angles, select_pairs, spread_views, view_coverage
 
 
 def _ring(n, radius=3.0):

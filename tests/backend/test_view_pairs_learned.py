@@ -7,21 +7,29 @@ import numpy as np
 import pytest
 import torch
 
-from surfacenet_addon.colored_voxel_cube import ViewStack
+from surfacenet_addon.network.colored_voxel_cube import ViewStack
 from surfacenet_addon.errors import WeightsError
-from surfacenet_addon.images import load_image
+from surfacenet_addon.io.images import load_image
 from surfacenet_addon.job import load_job
-from surfacenet_addon.pair_weighting import (
-    PairWeightNet, _pair_index, cube_softmax, plan_job_pairs, plan_view_pairs, top_pairs,
+from surfacenet_addon.view_selection.weighting import PairWeightNet, cube_softmax, top_pairs
+from surfacenet_addon.view_selection.planner import _pair_index, plan_job_pairs, plan_view_pairs
+from surfacenet_addon.view_selection.rejection import MIN_PAIR_CONTRAST, RejectionModel, informative_pairs, reject_cubes
+from surfacenet_addon.training.rejection_fit import fit_logistic, surface_voxels_per_cube
+from surfacenet_addon.view_selection.models import (
+    SHIPPED_VIEW_PAIRS,
+    ViewPairModels,
+    load_view_pair_weights,
+    save_view_pair_weights,
 )
-from surfacenet_addon.rejection import (
-    MIN_PAIR_CONTRAST, RejectionModel, fit_logistic, informative_pairs, reject_cubes, surface_voxels_per_cube,
+from surfacenet_addon.view_selection.embedding import EmbeddingConfig, ViewEmbedding
+from surfacenet_addon.view_selection.geometric import (
+    PairRule,
+    cube_test_points,
+    pair_angles,
+    select_pairs,
+    view_coverage,
 )
-from surfacenet_addon.view_embedding import (
-    SHIPPED_VIEW_PAIRS, EmbeddingConfig, ViewEmbedding, ViewPairModels, load_view_pair_weights, save_view_pair_weights,
-)
-from surfacenet_addon.view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
-from surfacenet_addon.volume import cube_margin
+from surfacenet_addon.geometry.volume import cube_margin
 
 shipped = pytest.mark.skipif(not os.path.exists(SHIPPED_VIEW_PAIRS), reason="no shipped view-pair weights")
 
@@ -37,7 +45,7 @@ def _one_thread():
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     """A held-out generated scene: 8 ring views of 96×72, 0.03 voxels (32 cubes of 32³)."""
-    from surfacenet_addon.synthetic_scene import write_scene
+    from surfacenet_addon.training.synthetic_scene import write_scene
 
     path = str(tmp_path_factory.mktemp("vp") / "scene")
     write_scene(path, seed=900_007, n_views=8, size=(96, 72), voxel_size=0.03)
@@ -59,7 +67,7 @@ def _random_models(seed=0):
 
 @shipped
 def test_embedding_puts_positives_closer_than_negatives_on_held_out_patches():
-    from surfacenet_addon.synthetic_scene import ring_rig
+    from surfacenet_addon.training.synthetic_scene import ring_rig
     from surfacenet_addon.training.samples import render_scene
     from surfacenet_addon.training.scene_generator import random_scene
     from surfacenet_addon.training.view_pairs_training import PatchScene, triplet_accuracy
@@ -74,7 +82,7 @@ def test_embedding_puts_positives_closer_than_negatives_on_held_out_patches():
 
 
 def test_embedding_is_unit_length_and_patches_mark_the_image():
-    from surfacenet_addon.view_embedding import PatchSampler
+    from surfacenet_addon.view_selection.embedding import PatchSampler
 
     net = ViewEmbedding().eval()
     img = np.zeros((40, 60, 3), np.uint8)
@@ -105,7 +113,7 @@ def test_softmax_weights_of_a_cube_sum_to_one():
 
 
 def test_pair_distances_equal_the_gathered_differences():
-    from surfacenet_addon.pair_weighting import pair_distances
+    from surfacenet_addon.view_selection.weighting import pair_distances
 
     g = torch.Generator().manual_seed(0)
     emb = torch.nn.functional.normalize(torch.randn(7, 9, 128, generator=g), dim=-1)
@@ -215,7 +223,7 @@ def test_pairs_of_flat_patches_are_no_evidence_of_surface():
 
 
 def test_patch_contrast_is_the_raw_contrast_below_the_floor():
-    from surfacenet_addon.view_embedding import normalise_patches, patch_contrast
+    from surfacenet_addon.view_selection.embedding import normalise_patches, patch_contrast
 
     g = torch.Generator().manual_seed(0)
     base = torch.rand(4, 3, 1, 1, generator=g)
@@ -235,7 +243,7 @@ def test_rejection_skips_free_space_against_a_flat_backdrop(tmp_path, seed, flat
     faintly textured ones of 900 013 (lost at a contrast floor of 0.01)."""
     from surfacenet_addon.job import load_job
     from surfacenet_addon.pipeline import plan_cubes
-    from surfacenet_addon.synthetic_scene import write_scene
+    from surfacenet_addon.training.synthetic_scene import write_scene
 
     path = str(tmp_path / "flat")
     write_scene(path, seed=seed, n_views=8, size=(96, 72), voxel_size=0.03,

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from surfacenet_addon.camera import Camera
+from surfacenet_addon.geometry.camera import Camera
 from surfacenet_addon.pipeline import RunOptions, reconstruct, reconstruct_two_pass
 from surfacenet_addon.training.scene_generator import look_at
-from surfacenet_addon.visibility import cube_members, splat_depth, visibility_pairs, visible_fractions
-from surfacenet_addon.volume import make_grid
+from surfacenet_addon.view_selection.visibility import cube_members, splat_depth, visibility_pairs, visible_fractions
+from surfacenet_addon.geometry.volume import make_grid
 
 from e2e_fixtures import tiny_scene, untrained_weights
 
@@ -65,8 +65,8 @@ def test_overlapping_cubes_share_their_points():
 def test_lattice_memberships_equal_the_cube_by_cube_ones():
     """The pipeline's cubes (a lattice, some left out, in any order) take the fast path; it
     must give the same (cube, point) pairs as testing every cube on its own."""
-    from surfacenet_addon.visibility import _memberships_by_cube, cube_memberships
-    from surfacenet_addon.volume import tile_cubes
+    from surfacenet_addon.view_selection.visibility import _memberships_by_cube, cube_memberships
+    from surfacenet_addon.geometry.volume import tile_cubes
 
     grid = make_grid((0, 0, 0, 3.0, 2.0, 1.5), 0.05)
     rng = np.random.default_rng(0)
@@ -140,7 +140,7 @@ def test_cubes_the_second_pass_leaves_alone_keep_the_first_runs_candidates(tmp_p
 def test_rows_stay_in_cube_order_when_a_batch_skips_reused_cubes(tmp_path):
     """First-pass points in every other cube: the second run's batch holds cubes 0 and 2, the
     reused 1 and 3 lie between and after them, and their rows must still come in cube order
-    (the extraction's cache-sized blocks need it: thinning._cube_blocks)."""
+    (the extraction's cache-sized blocks need it: ray_pooling._cube_blocks)."""
     from surfacenet_addon.pipeline import FirstPass, reconstruct
 
     job = tiny_scene(tmp_path)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from surfacenet_addon.errors import InputError
-from surfacenet_addon.volume import core_mask, cube_margin, make_grid, scaled_box, tile_cubes
+from surfacenet_addon.geometry.volume import core_mask, cube_margin, make_grid, scaled_box, tile_cubes
 
 
 def test_grid_convention():

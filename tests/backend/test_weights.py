@@ -2,8 +2,8 @@ import pytest
 import torch
 
 from surfacenet_addon.errors import WeightsError
-from surfacenet_addon.surfacenet import SurfaceNet, SurfaceNetConfig
-from surfacenet_addon.weights import load_weights, save_weights
+from surfacenet_addon.network.surfacenet import SurfaceNet, SurfaceNetConfig
+from surfacenet_addon.network.weights import load_weights, save_weights
 
 
 def test_round_trip_fp16(tmp_path):

@@ -1,5 +1,5 @@
 """The worker process: events, outputs, cancellation, and every bad input it must explain."""
-import importlib.util
+import importlib
 import json
 import os
 import shutil
@@ -68,9 +68,7 @@ def test_run_streams_progress_and_writes_outputs(scene_dir, tmp_path):
     assert all(set(e) >= {"done", "total", "eta_s"} for e in prog)
     # every stage the worker reports has a span of the add-on's progress bar and a label, and
     # the spans follow one another in the order the stages come
-    spec = importlib.util.spec_from_file_location("addon_worker_run", os.path.join(ROOT, "operators", "worker_run.py"))
-    wr = sys.modules[spec.name] = importlib.util.module_from_spec(spec)  # dataclasses look it up there
-    spec.loader.exec_module(wr)  # stdlib only at import: no bpy needed
+    wr = importlib.import_module("surfacenet_addon.worker_client")  # stdlib only: no bpy needed
     stages = list(dict.fromkeys(e["stage"] for e in events if e["event"] == "progress"))
     assert {"pass1_extract", "pass2_network", "extract", "write"} <= set(stages)
     assert set(stages) <= set(wr.STAGE_SPANS) and set(stages) <= set(wr.STAGE_LABELS), stages

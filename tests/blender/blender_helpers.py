@@ -26,8 +26,8 @@ def _have_module(name: str) -> bool:
 #: surface_extraction and ply are being written; tests that need them skip until they land.
 HAVE_EXTRACTION = _have_module("surface_extraction") and _have_module("result_cache")
 HAVE_PLY = _have_module("ply")
-needs_extraction = pytest.mark.skipif(not HAVE_EXTRACTION, reason="surfacenet_addon.surface_extraction not there yet")
-needs_ply = pytest.mark.skipif(not HAVE_PLY, reason="surfacenet_addon.ply not there yet")
+needs_extraction = pytest.mark.skipif(not HAVE_EXTRACTION, reason="surfacenet_addon.extraction.surface_extraction not there yet")
+needs_ply = pytest.mark.skipif(not HAVE_PLY, reason="surfacenet_addon.io.ply not there yet")
 
 
 def write_png(path: str, w: int, h: int, seed: int = 0) -> str:

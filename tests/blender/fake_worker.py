@@ -35,7 +35,7 @@ def synthetic_cache(job_dir: str):
     import numpy as np
 
     from surfacenet_addon.job import load_job
-    from surfacenet_addon.result_cache import ResultCache
+    from surfacenet_addon.io.result_cache import ResultCache
 
     job = load_job(job_dir)
     v = job.voxel_size
@@ -92,7 +92,7 @@ def main(argv) -> int:
     emit("log", message=f"fake worker, mode {mode}")
     emit("progress", stage="load", done=1, total=1, eta_s=0)
     if mode == "done":
-        from surfacenet_addon.result_cache import save_cache
+        from surfacenet_addon.io.result_cache import save_cache
 
         for stage in ("select", "network", "extract"):
             for i in range(3):

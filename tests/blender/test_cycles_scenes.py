@@ -168,7 +168,7 @@ def test_same_seed_same_scene(tiny, tmp_path):
 def test_visibility_drops_what_an_occluder_hides():
     """Points on a ground plane under a box are seen by no camera; far ones by all."""
     CS.addon_modules()
-    cam_mod = importlib.import_module(f"{CS._PKG}.surfacenet_addon.camera")
+    cam_mod = importlib.import_module(f"{CS._PKG}.surfacenet_addon.geometry.camera")
     ground = np.array([[[-2, -2, 0], [2, -2, 0], [2, 2, 0]], [[-2, -2, 0], [2, 2, 0], [-2, 2, 0]]], float)
     # the box's top face at z = 0.5 over |x|, |y| < 0.3 (its sides do not matter from above)
     top = np.array([[[-0.3, -0.3, 0.5], [0.3, -0.3, 0.5], [0.3, 0.3, 0.5]],

@@ -18,8 +18,8 @@ pytestmark = pytest.mark.skipif(not os.path.isfile(BACKEND_PYTHON), reason="no b
 
 _WEIGHTS = """
 import sys, torch
-from surfacenet_addon.surfacenet import SurfaceNet, SurfaceNetConfig
-from surfacenet_addon.weights import save_weights
+from surfacenet_addon.network.surfacenet import SurfaceNet, SurfaceNetConfig
+from surfacenet_addon.network.weights import save_weights
 torch.manual_seed(0)
 save_weights(sys.argv[1], SurfaceNet(SurfaceNetConfig(width=0.25)))
 """

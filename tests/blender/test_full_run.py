@@ -25,8 +25,8 @@ SHIPPED = os.path.join(ROOT, "surfacenet_addon", "weights", "surfacenet.pt")
 
 _TEST_WEIGHTS = """
 import sys, torch
-from surfacenet_addon.surfacenet import SurfaceNet, SurfaceNetConfig
-from surfacenet_addon.weights import save_weights
+from surfacenet_addon.network.surfacenet import SurfaceNet, SurfaceNetConfig
+from surfacenet_addon.network.weights import save_weights
 torch.manual_seed(0)
 m = SurfaceNet(SurfaceNetConfig(width=0.25))
 with torch.no_grad():
@@ -132,7 +132,7 @@ def test_batch_end_to_end(rendered, addon, tmp_path):
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "SurfaceNet:" in p.stderr and "points" in p.stderr
-    pts, cols, _ = import_module(addon.__name__ + ".surfacenet_addon.ply").read_ply(str(out_ply))
+    pts, cols, _ = import_module(addon.__name__ + ".surfacenet_addon.io.ply").read_ply(str(out_ply))
     assert len(pts) > 0 and cols is not None
     bpy.ops.wm.open_mainfile(filepath=str(out_blend))
     res = addon.operators.result_object.result_objects(bpy.context.scene)
@@ -140,13 +140,13 @@ def test_batch_end_to_end(rendered, addon, tmp_path):
     assert res[0].surfacenet.tau == pytest.approx(0.5)
     # --no-subvoxel reached the worker and the result object: points at voxel centres
     assert res[0].surfacenet.subvoxel is False
-    cache = import_module(addon.__name__ + ".surfacenet_addon.result_cache").load_cache(res[0]["surfacenet_cache"])
+    cache = import_module(addon.__name__ + ".surfacenet_addon.io.result_cache").load_cache(res[0]["surfacenet_cache"])
     lattice = (pts - cache.origin) / cache.voxel_size
     assert np.abs(lattice - np.round(lattice)).max() < 1e-3
     # --mesh: the result's mesh object, saved with it, and its PLY (vertices at cell centres)
     mobj = addon.operators.result_object.mesh_object_of(res[0])
     assert res[0].surfacenet.use_mesh and mobj is not None and len(mobj.data.polygons) > 0
-    verts, _cols, _n = import_module(addon.__name__ + ".surfacenet_addon.ply").read_ply(str(tmp_path / "mesh.ply"))
+    verts, _cols, _n = import_module(addon.__name__ + ".surfacenet_addon.io.ply").read_ply(str(tmp_path / "mesh.ply"))
     assert len(verts) == len(mobj.data.vertices) and "triangles" in p.stderr
     cells = (verts - cache.origin) / cache.voxel_size
     assert np.abs(cells - np.floor(cells) - 0.5).max() < 1e-3

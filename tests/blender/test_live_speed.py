@@ -9,7 +9,7 @@ from blender_helpers import needs_extraction
 def _big_cache(addon, path, target=1_000_000, seed=0):
     from importlib import import_module
 
-    rc = import_module(addon.__name__ + ".surfacenet_addon.result_cache")
+    rc = import_module(addon.__name__ + ".surfacenet_addon.io.result_cache")
     rng = np.random.default_rng(seed)
     s, m, P = 32, 3, 5
     origins = np.array([[i * 26 - 3, j * 26 - 3, k * 26 - 3] for i in range(4) for j in range(3) for k in range(3)], np.int32)

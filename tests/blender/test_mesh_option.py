@@ -10,7 +10,7 @@ from test_panels import _draw
 
 def _sphere_cache(addon, path):
     """One 32³ cube holding a spherical probability band (p = exp(−d²/2)), coloured by height."""
-    rc = import_module(addon.__name__ + ".surfacenet_addon.result_cache")
+    rc = import_module(addon.__name__ + ".surfacenet_addon.io.result_cache")
     s, m = 32, 3
     g = np.stack(np.meshgrid(*[np.arange(s)] * 3, indexing="ij"), -1).reshape(-1, 3)
     d = np.linalg.norm(g - 16.2, axis=1) - 9.0
@@ -51,7 +51,7 @@ def test_mesh_option_makes_a_mesh_object_that_follows_the_sliders(empty_scene, a
     assert len(mobj.data.polygons) > 1000 and all(len(p.vertices) == 3 for p in mobj.data.polygons[:50])
     assert "triangles" in obj.surfacenet.mesh_status
     # The triangles are the module's, in world units on the band's iso-surface.
-    want = addon.surfacenet_addon.surface_mesh.surface_mesh(live.load_cache(path), params)
+    want = addon.surfacenet_addon.extraction.surface_mesh.surface_mesh(live.load_cache(path), params)
     verts, faces = ro.get_mesh(mobj.data)
     assert np.allclose(verts, want.vertices, atol=1e-5) and np.array_equal(faces, want.faces)
     r = np.linalg.norm(verts / 0.05 - 16.2, axis=1)

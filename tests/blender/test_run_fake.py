@@ -80,7 +80,7 @@ def test_live_tau_gamma_nv(fake_result, addon):
 def test_live_subvoxel_toggle(fake_result, addon):
     from importlib import import_module
 
-    cache = import_module(addon.__name__ + ".surfacenet_addon.result_cache").load_cache(fake_result["surfacenet_cache"])
+    cache = import_module(addon.__name__ + ".surfacenet_addon.io.result_cache").load_cache(fake_result["surfacenet_cache"])
     obj, s = fake_result, fake_result.surfacenet
     assert s.subvoxel  # on by default, as for a new scene
 
@@ -130,7 +130,7 @@ def test_earlier_results_kept_unless_replace(fake_result, empty_scene, addon):
 def test_export_ply(fake_result, addon, tmp_path):
     from importlib import import_module
 
-    read_ply = import_module(addon.__name__ + ".surfacenet_addon.ply").read_ply
+    read_ply = import_module(addon.__name__ + ".surfacenet_addon.io.ply").read_ply
     out = str(tmp_path / "out.ply")
     assert bpy.ops.surfacenet.export_ply(filepath=out) == {"FINISHED"}
     pts, cols, _normals = read_ply(out)
@@ -163,7 +163,7 @@ def _pids(job_dir):
 @pytest.mark.parametrize("mode", ["slow", "stubborn"])
 def test_cancel_leaves_no_process(empty_scene, addon, prefs, tmp_path, monkeypatch, mode):
     """The panel's Cancel: JOB_DIR/cancel, then SIGTERM and SIGKILL to the worker's group."""
-    wr = addon.operators.worker_run
+    wr = addon.surfacenet_addon.worker_client
     monkeypatch.setattr(wr, "CANCEL_GRACE_S", 0.5)
     monkeypatch.setattr(wr, "KILL_GRACE_S", 0.5)
     ring_scene(empty_scene, tmp_path)

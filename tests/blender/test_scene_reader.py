@@ -117,7 +117,7 @@ def test_empty_as_volume(empty_scene, addon, tmp_path):
 
 
 def test_estimate(addon):
-    est = addon.operators.estimate
+    est = addon.surfacenet_addon.run_estimate
     e = est.estimate((1.0, 1.0, 0.5), 0.01, 32, 5)
     assert e.grid == (100, 100, 50) and e.voxels == 500_000
     assert e.cubes == 4 * 4 * 2  # cores of 26 voxels
