@@ -24,8 +24,8 @@ def _have_module(name: str) -> bool:
 
 
 #: surface_extraction and ply are being written; tests that need them skip until they land.
-HAVE_EXTRACTION = _have_module("surface_extraction") and _have_module("result_cache")
-HAVE_PLY = _have_module("ply")
+HAVE_EXTRACTION = _have_module("extraction/surface_extraction") and _have_module("io/result_cache")
+HAVE_PLY = _have_module("io/ply")
 needs_extraction = pytest.mark.skipif(not HAVE_EXTRACTION, reason="surfacenet_addon.extraction.surface_extraction not there yet")
 needs_ply = pytest.mark.skipif(not HAVE_PLY, reason="surfacenet_addon.io.ply not there yet")
 

@@ -67,9 +67,9 @@ def _extract(addon, path, **params):
     from importlib import import_module
 
     pkg = addon.__name__ + ".surfacenet_addon"
-    cache = import_module(pkg + ".result_cache").load_cache(path)
+    cache = import_module(pkg + ".io.result_cache").load_cache(path)
     Params = import_module(pkg + ".job").Params
-    return import_module(pkg + ".surface_extraction").extract_surface(cache, Params(**params)), cache
+    return import_module(pkg + ".extraction.surface_extraction").extract_surface(cache, Params(**params)), cache
 
 
 def test_reconstruct_live_and_no_torch(scene, addon):

@@ -79,6 +79,7 @@ def test_core_modules_blender_imports_stay_numpy_only(addon):
     """Every core module the Blender layer imports loads without torch, cv2 or scipy, in all of
     the layout's folders (geometry/, io/, network/, extraction/, ...)."""
     wanted = _core_modules_blender_imports()
+    before = set(sys.modules)  # scipy may be there already: the DTU reader loads it lazily
     loaded = []
     for mod in sorted(wanted):
         try:
@@ -90,8 +91,8 @@ def test_core_modules_blender_imports_stay_numpy_only(addon):
         loaded.append(mod)
     assert {"surfacenet_addon.io.datasets", "surfacenet_addon.extraction.surface_extraction",
             "surfacenet_addon.worker_client", "surfacenet_addon.run_estimate"} <= set(loaded), loaded
-    heavy = sorted(m for m in sys.modules if m.split(".")[0] in ("torch", "cv2", "scipy"))
-    assert heavy == [], heavy
+    heavy = sorted(m for m in set(sys.modules) - before if m.split(".")[0] in ("torch", "cv2", "scipy"))
+    assert heavy == [] and "torch" not in sys.modules, heavy
 
 
 def test_core_never_imports_bpy_and_subpackages_import_nothing():

@@ -17,8 +17,8 @@ def _expected_count(addon, path, **params):
     from importlib import import_module
 
     pkg = addon.__name__ + ".surfacenet_addon"
-    load_cache = import_module(pkg + ".result_cache").load_cache
-    extract_surface = import_module(pkg + ".surface_extraction").extract_surface
+    load_cache = import_module(pkg + ".io.result_cache").load_cache
+    extract_surface = import_module(pkg + ".extraction.surface_extraction").extract_surface
     Params = import_module(pkg + ".job").Params
     return len(extract_surface(load_cache(path), Params(**params)).points)
 
