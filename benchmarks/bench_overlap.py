@@ -16,7 +16,7 @@ import torch
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 from surfacenet_addon.datasets import load_dataset
-from surfacenet_addon.job import Job, Params
+from surfacenet_addon.job import Job, Params, RunConfig
 from surfacenet_addon import pipeline as pl, colored_voxel_cube as cvc_mod
 from surfacenet_addon.runtime import choose_runtime, set_threads
 from surfacenet_addon.weights import load_weights
@@ -24,7 +24,7 @@ from surfacenet_addon.inference import optimise
 from surfacenet_addon.view_pairs import PairRule
 nb = 25
 ds = load_dataset(os.path.join(ROOT, "..", "shared", "data", "dtu_scan9"), "dtu")
-job = Job(cameras=ds.cameras, bbox=ds.bbox, voxel_size=1.0, cube_size=32, params=Params(nv=3), outputs={})
+job = Job(cameras=ds.cameras, bbox=ds.bbox, voxel_size=1.0, config=RunConfig(params=Params(nv=3)), outputs={})
 grid, origins, pairs, weights, counts = pl.plan_cubes(job, PairRule())
 set_threads(2)
 rt = choose_runtime("cpu", "auto")

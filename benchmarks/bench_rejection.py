@@ -8,7 +8,7 @@ points) and reports:
   rejection   per scene and in total: cubes seen by a view pair, cubes skipped, the fraction
               of ground-truth surface voxels (voxels holding a reference point) that lie in
               kept cubes (target ≥ 99 %) and the fraction of empty cubes skipped. No network.
-  end to end  (unless --skip-network; needs the pipeline integration of RunOptions.pairs /
+  end to end  (unless --skip-network; needs the pipeline integration of RunConfig.pairs /
               fusion / rejection) three reconstructions per scene with N_v = 6 pairs kept
               per cube: learned pairs with rejection, learned pairs without rejection, and
               geometric pairs without rejection. Their seconds give the speed-up of
@@ -74,10 +74,11 @@ def rejection_stats(job, ref, weights_path=None) -> dict:
 
 
 def run(job, out_dir, tag, weights, **opts) -> tuple[dict, object]:
-    from surfacenet_addon.pipeline import RunOptions, reconstruct
+    from surfacenet_addon.pipeline import reconstruct
 
-    job = dataclasses.replace(job, weights=weights, outputs={k: os.path.join(out_dir, f"{tag}.{k}") for k in ("ply", "cache", "report")})
-    rec = reconstruct(job, RunOptions(threads=opts.pop("threads", None), **opts))
+    job = dataclasses.replace(job.with_config(weights=weights, threads=opts.pop("threads", None), **opts),
+                              outputs={k: os.path.join(out_dir, f"{tag}.{k}") for k in ("ply", "cache", "report")})
+    rec = reconstruct(job)
     return rec.report, rec.cache
 
 
@@ -146,12 +147,7 @@ def main(argv=None) -> int:
               f"{rs['surface_voxels_kept'] / max(rs['surface_voxels'], 1):.2%}; empty cubes skipped "
               f"{rs['empty_cubes_skipped']}/{rs['empty_cubes']}", flush=True)
         if not a.skip_network:
-            from surfacenet_addon.pipeline import RunOptions
-
-            if not hasattr(RunOptions, "rejection") and "rejection" not in {f.name for f in dataclasses.fields(RunOptions)}:
-                print("pipeline has no RunOptions.rejection yet (integration not applied): end-to-end rows skipped")
-                a.skip_network = True
-            else:
+            if True:
                 runs = {}
                 for tag, opts in (("learned_rej", dict(pairs="learned", fusion="learned", rejection=True)),
                                   ("learned_norej", dict(pairs="learned", fusion="learned", rejection=False)),

@@ -32,7 +32,7 @@ from validate import Reference, find_scenes, measure  # noqa: E402
 
 from surfacenet_addon.evaluation import load_reference  # noqa: E402
 from surfacenet_addon.job import load_job  # noqa: E402
-from surfacenet_addon.pipeline import RunOptions, reconstruct  # noqa: E402
+from surfacenet_addon.pipeline import reconstruct  # noqa: E402
 from surfacenet_addon.view_pairs import PairRule  # noqa: E402
 
 SETTINGS = {
@@ -70,7 +70,7 @@ def main() -> int:
         ref = Reference(load_reference(os.path.join(scene, "reference.npy")), job.voxel_size)
         for label, opts in settings:
             t0 = time.perf_counter()
-            rec = reconstruct(job, RunOptions(threads=a.threads, **opts))
+            rec = reconstruct(job.with_config(threads=a.threads, **opts))
             r = measure(rec.surface.points, ref)
             fp = rec.report.get("footprint") or {}
             print(f"{os.path.basename(scene):10} {label:16} {r['fscore_1vox']:7.3f} {r['accuracy_mean_vox']:8.3f} "

@@ -495,7 +495,7 @@ def write_job_and_truth(out_dir: str, scene, tris: np.ndarray, bbox: np.ndarray,
     cameras = scene_reader.read_cameras(scene, None)
     for c in cameras:
         c.image_path = os.path.relpath(c.image_path, out_dir)
-    job = job_mod.Job(cameras=cameras, bbox=bbox, voxel_size=voxel, cube_size=32)
+    job = job_mod.Job(cameras=cameras, bbox=bbox, voxel_size=voxel)
     job.save(os.path.join(out_dir, "job.json"))
     for c in cameras:
         c.image_path = os.path.join(out_dir, c.image_path)

@@ -27,8 +27,9 @@ sys.path.insert(0, ROOT)
 
 from surfacenet_addon.datasets import load_dataset  # noqa: E402
 from surfacenet_addon.empty_space import CoarsePass  # noqa: E402
+from surfacenet_addon.run_config import RunConfig  # noqa: E402
 from surfacenet_addon.job import Job, Params, load_job  # noqa: E402
-from surfacenet_addon.pipeline import RunOptions, reconstruct  # noqa: E402
+from surfacenet_addon.pipeline import reconstruct  # noqa: E402
 
 
 def lost_fraction(full: np.ndarray, fast: np.ndarray, voxel: float) -> float:
@@ -59,12 +60,12 @@ def job_of(path: str, fmt: str | None, voxel_size: float | None) -> Job:
             job.voxel_size = voxel_size
         return job
     ds = load_dataset(path, fmt)
-    return Job(cameras=ds.cameras, bbox=ds.bbox, voxel_size=voxel_size or ds.voxel_size_hint, params=Params())
+    return Job(cameras=ds.cameras, bbox=ds.bbox, voxel_size=voxel_size or ds.voxel_size_hint, config=RunConfig())
 
 
-def run(job, options: RunOptions) -> dict:
+def run(job) -> dict:
     t = time.perf_counter()
-    rec = reconstruct(job, options)
+    rec = reconstruct(job)
     return {"rec": rec, "seconds": time.perf_counter() - t}
 
 
@@ -86,7 +87,7 @@ def main(argv=None) -> int:
     ref = os.path.join(os.path.dirname(os.path.abspath(a.dataset)), "reference.npy")
     voxel = job.voxel_size
     job.skip_empty = False
-    full = run(job, RunOptions(threads=a.threads))
+    full = run(job.with_config(threads=a.threads))
     frep = full["rec"].report
     fpts = full["rec"].surface.points
     summary = {"dataset": a.dataset, "voxel_size": voxel, "visibility_pass": job.visibility_pass, "full": {
@@ -96,7 +97,7 @@ def main(argv=None) -> int:
     for th, pad in ((float(t), float(p)) for t in a.thresholds.split(",") for p in a.pads.split(",")):
         job.skip_empty = True
         cp = CoarsePass(factor=a.factor, threshold=th, pad=pad, nv=a.coarse_nv)
-        fast = run(job, RunOptions(threads=a.threads, coarse=cp))
+        fast = run(job.with_config(threads=a.threads, coarse=cp))
         rep, pts = fast["rec"].report, fast["rec"].surface.points
         row = {"threshold": th, "pad": pad, "factor": a.factor, "coarse_nv": a.coarse_nv,
                "seconds": round(fast["seconds"], 1), "coarse_seconds": rep["coarse_pass"]["seconds"],

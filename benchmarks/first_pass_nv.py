@@ -1,4 +1,4 @@
-"""The visibility pass with a cheaper first run: reconstruct_two_pass with RunOptions(first_pass_nv=K)
+"""The visibility pass with a cheaper first run: reconstruct_two_pass with RunConfig.first_pass_nv = K
 on the Cycles validation scenes over two tilings (tilings.shifted_job), or (MODE x3) on their x3
 boxes against the visible ground truth of benchmarks/rejection_study. Study script (session 7).
 
@@ -10,7 +10,7 @@ sys.path.insert(0, "."); sys.path.insert(0, "benchmarks")
 from validate import Reference, measure
 from tilings import shifted_job, inside
 from surfacenet_addon.job import load_job
-from surfacenet_addon.pipeline import RunOptions, reconstruct_two_pass
+from surfacenet_addon.pipeline import reconstruct_two_pass
 from surfacenet_addon.volume import scaled_box
 KEYS = ("accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox", "completeness_median_vox", "fscore_1vox")
 K = int(sys.argv[1]); mode = sys.argv[2] if len(sys.argv) > 2 else "tilings"
@@ -26,7 +26,7 @@ for name in ["scene_00", "scene_01", "scene_02"]:
         j = copy.deepcopy(job0); j.bbox = scaled_box(j.bbox, 3); jobs = [j]
     for job in jobs:
         t = time.perf_counter()
-        rec = reconstruct_two_pass(job, RunOptions(threads=2, first_pass_nv=K))
+        rec = reconstruct_two_pass(job.with_config(threads=2, first_pass_nv=K))
         secs.append(time.perf_counter() - t); net.append(rec.report["seconds"]["network"])
         pts = inside(rec.surface.points, job0.bbox) if mode == "tilings" else rec.surface.points
         m = measure(pts, ref); rows.append(m)

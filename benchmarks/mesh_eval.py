@@ -30,7 +30,7 @@ sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 from validate import Reference, measure  # noqa: E402
 
 from surfacenet_addon.job import Params, load_job  # noqa: E402
-from surfacenet_addon.pipeline import RunOptions, reconstruct, reconstruct_two_pass  # noqa: E402
+from surfacenet_addon.pipeline import reconstruct, reconstruct_two_pass  # noqa: E402
 from surfacenet_addon.result_cache import load_cache, save_cache  # noqa: E402
 from surfacenet_addon.surface_extraction import Extractor  # noqa: E402
 from surfacenet_addon.surface_mesh import MeshBuilder, MeshSettings  # noqa: E402
@@ -85,7 +85,7 @@ def main(argv=None) -> int:
     else:
         t0 = time.perf_counter()
         run = reconstruct_two_pass if a.visibility_pass else reconstruct
-        cache = run(job, RunOptions(threads=a.threads, precision="fp32")).cache
+        cache = run(job.with_config(threads=a.threads, precision="fp32")).cache
         seconds = time.perf_counter() - t0
         save_cache(cache, cache_path)
     return score(cache, os.path.join(d, "reference.npy"), None, d, seconds)

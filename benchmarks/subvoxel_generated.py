@@ -22,7 +22,7 @@ sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 from validate import Reference, measure  # noqa: E402
 
 from surfacenet_addon.job import Params, load_job  # noqa: E402
-from surfacenet_addon.pipeline import RunOptions, reconstruct_two_pass  # noqa: E402
+from surfacenet_addon.pipeline import reconstruct_two_pass  # noqa: E402
 from surfacenet_addon.surface_extraction import Extractor  # noqa: E402
 from surfacenet_addon.synthetic_scene import write_scene  # noqa: E402
 
@@ -43,7 +43,7 @@ def main(argv=None) -> int:
         job = load_job(d)
         job.params = Params()
         job.outputs = {k: os.path.join(d, f"out.{k}") for k in ("ply", "cache", "report")}
-        rec = reconstruct_two_pass(job, RunOptions(threads=a.threads))
+        rec = reconstruct_two_pass(job.with_config(threads=a.threads))
         ref = Reference(np.load(os.path.join(d, "reference.npy")), job.voxel_size)
         ex = Extractor(rec.cache)
         for sub in (False, True):

@@ -9,8 +9,7 @@ import numpy as np
 sys.path.insert(0, "."); sys.path.insert(0, "benchmarks")
 from validate import Reference, measure
 from surfacenet_addon.job import load_job
-from surfacenet_addon.pipeline import FirstPass, RunOptions, _reconstruct_once
-import dataclasses
+from surfacenet_addon.pipeline import FirstPass, PassInputs, run_once
 
 KEYS = ("accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox", "completeness_median_vox", "fscore_1vox")
 rows = {1: [], 2: [], 3: []}
@@ -18,12 +17,14 @@ for name in sys.argv[1:] or ["scene_00", "scene_01", "scene_02"]:
     d = os.path.join("runs/cycles_val", name)
     job = load_job(d)
     ref = Reference(np.load(os.path.join(d, "reference.npy")), job.voxel_size)
-    opts = RunOptions(threads=2)
+    job = job.with_config(threads=2)
     prev, t = None, time.perf_counter()
     for k in (1, 2, 3):
-        o = opts if prev is None else dataclasses.replace(opts, visible_points=prev.surface.points, fusion="mean",
-                                                          first_pass=FirstPass(cache=prev.cache, plan=prev.plan))
-        prev = _reconstruct_once(job, o)
+        if prev is None:
+            prev = run_once(job)
+        else:
+            prev = run_once(job.with_config(fusion="mean"), PassInputs(visible_points=prev.surface.points,
+                                                                       first_pass=FirstPass(cache=prev.cache, plan=prev.plan)))
         m = measure(prev.surface.points, ref)
         rows[k].append(m)
         print(name, k, " ".join(f"{m[x]:.3f}" for x in KEYS), len(prev.surface.points),

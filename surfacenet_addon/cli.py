@@ -39,7 +39,8 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Shows each option's default, except where there is none or the help says it already."""
 
     def _get_help_string(self, action):
-        if action.default in (None, False, argparse.SUPPRESS) or "default" in (action.help or ""):
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in (action.help or "") or \
+                isinstance(action, argparse._StoreFalseAction):  # --no-X: its default is "not given"
             return action.help
         return super()._get_help_string(action)
 
@@ -89,26 +90,19 @@ def _shard(text):
     return text
 
 
-#: β of --adaptive: the paper's trade-off.
-ADAPTIVE_BETA = 6.0
-
-
 def _add_threshold_args(p: argparse.ArgumentParser) -> None:
-    """τ, γ, β and --adaptive, as reconstruct and merge take them (defaults: job.Params)."""
-    from .job import Params
+    """τ, γ, β and --adaptive, as reconstruct and merge take them (defaults and help:
+    run_config.Params)."""
+    from .run_config import ADAPTIVE_BETA, argparse_kwargs as kw
 
-    d = Params()
-    p.add_argument("--tau", type=_number(float, "--tau", 0, 1, True, True), default=d.tau,
-                   help="probability threshold τ, in (0, 1)")
-    p.add_argument("--gamma", type=_number(float, "--gamma", 0, 1), default=d.gamma,
-                   help="ray-pooling vote ratio γ, in [0, 1] (0: no thinning)")
-    p.add_argument("--beta", type=_number(float, "--beta", 0), default=None,
-                   help="adaptive threshold trade-off β ≥ 0 (enables it)")
+    p.add_argument("--tau", type=_number(float, "--tau", 0, 1, True, True), **kw("tau"))
+    p.add_argument("--gamma", type=_number(float, "--gamma", 0, 1), **kw("gamma"))
+    p.add_argument("--beta", type=_number(float, "--beta", 0), **kw("beta"))
     p.add_argument("--adaptive", action="store_true", help=f"adaptive threshold with β = {ADAPTIVE_BETA:g}")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .job import UP_CHOICES
+    from .run_config import argparse_kwargs as kw
 
     p = argparse.ArgumentParser(prog="python -m surfacenet_addon", description="SurfaceNet multi-view stereo")
     sub = p.add_subparsers(dest="command", required=True)
@@ -126,46 +120,28 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--cache", help="result cache (default: next to --out, .npz)")
     r.add_argument("--mesh", help="also write a triangle mesh of the surface here (PLY; surface_mesh.py)")
     r.add_argument("--report", help="write the run's summary as JSON here")
-    r.add_argument("--cube-size", type=int, default=32, choices=(32, 64),
-                   help="edge of the cubes the network sees, in voxels (the shipped weights were trained on 32)")
+    r.add_argument("--cube-size", type=int, **kw("cube_size"))
     _add_threshold_args(r)
-    r.add_argument("--nv", type=_number(int, "--nv", 1), default=5,
-                   help="view pairs per cube (≥ 1; more than the views allow is lowered to what exists)")
-    r.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=True,
-                   help="points at sub-voxel positions (the probability-weighted centre of each point's 3×3×3 "
-                        "neighbourhood); --no-subvoxel gives voxel centres")
-    r.add_argument("--device", type=_device, default="auto",
-                   help="where the network runs: auto (a GPU if there is one), cpu, cuda, cuda:N or mps")
-    r.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16", "fp16"],
-                   help="the network's number format (auto: the fastest exact one the device has; fp16: GPUs only)")
-    r.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
+    r.add_argument("--nv", type=_number(int, "--nv", 1), **kw("nv"))
+    r.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, **kw("subvoxel"))
+    r.add_argument("--device", type=_device, **kw("device"))
+    r.add_argument("--precision", **kw("precision"))
+    r.add_argument("--weights", **kw("weights"))
     r.add_argument("--views", default=None, help="comma-separated view names to use")
-    r.add_argument("--threads", type=_number(int, "--threads", 1), default=None,
-                   help="CPU threads for the network (≥ 1; default: all cores)")
-    r.add_argument("--method", default="surfacenet", choices=["surfacenet", "photo-consistency"],
-                   help="photo-consistency: the classical baseline, for comparisons")
-    r.add_argument("--pairs", default="learned", choices=["learned", "geometric"],
-                   help="view pairs per cube: learned r(θ, d, e_i, e_j) or the geometric rule")
-    r.add_argument("--fusion", default="learned", choices=["learned", "mean"],
-                   help="fuse the pairs with the learned weights or the plain mean")
-    r.add_argument("--no-rejection", action="store_true", help="run the network on every cube (no early rejection)")
-    r.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, default=None,
-                   help="run twice: the second pass takes each cube's pairs from the views that see the first pass's "
-                        "points (more complete, 1.4–1.7× the time). On by default, off on a shard")
-    r.add_argument("--first-pass-nv", type=_number(int, "--first-pass-nv", 1), default=None, metavar="N",
-                   help="view pairs per cube in the visibility pass's first run (default: --nv); fewer is faster "
-                        "(2: about 25 %% less time) but leaves more stray points in a loose box")
-    r.add_argument("--skip-empty", action=argparse.BooleanOptionalAction, default=False,
-                   help="run a coarse pass (2x voxels) first and the network only on the cubes near the surface it "
-                        "finds; never on a shard")
-    r.add_argument("--up", default="auto", choices=["auto", *UP_CHOICES],
-                   help="the scene's up, the axis the network takes as its z (auto: from the cameras' up vectors)")
-    r.add_argument("--view-pair-weights", default=None, help="e, r and rejection weights (default: the shipped ones)")
-    r.add_argument("--full-resolution", action="store_true",
-                   help="keep every photo at full size, even where a voxel spans more pixels than the network was trained on")
+    r.add_argument("--threads", type=_number(int, "--threads", 1), **kw("threads"))
+    r.add_argument("--method", **kw("method"))
+    r.add_argument("--pairs", **kw("pairs"))
+    r.add_argument("--fusion", **kw("fusion"))
+    r.add_argument("--no-rejection", dest="rejection", action="store_false", **kw("rejection"))
+    # None: on, except on a shard (cmd_reconstruct).
+    r.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, **kw("visibility_pass", default=None))
+    r.add_argument("--first-pass-nv", type=_number(int, "--first-pass-nv", 1), metavar="N", **kw("first_pass_nv"))
+    r.add_argument("--skip-empty", action=argparse.BooleanOptionalAction, **kw("skip_empty"))
+    r.add_argument("--up", **kw("up"))
+    r.add_argument("--view-pair-weights", **kw("view_pair_weights"))
+    r.add_argument("--full-resolution", dest="match_footprint", action="store_false", **kw("match_footprint"))
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--shard", type=_shard, default="0/1", metavar="I/N",
-                   help="compute only shard I of N (0-based); join the parts with 'merge'")
+    r.add_argument("--shard", type=_shard, metavar="I/N", **kw("shard", default="0/1"))
 
     m = sub.add_parser("merge", help="join the caches of a sharded run and extract the points",
                        formatter_class=_HelpFormatter)
@@ -176,8 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_threshold_args(m)
     m.add_argument("--nv", type=_number(int, "--nv", 1), default=None,
                    help="view pairs to fuse (default: all the cache has)")
-    m.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=True,
-                   help="points at sub-voxel positions (default) or voxel centres")
+    m.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, **kw("subvoxel"))
 
     e = sub.add_parser("evaluate", help="DTU-style accuracy and completeness against reference points",
                        formatter_class=_HelpFormatter)
@@ -238,7 +213,7 @@ def _check_precision(device: str, precision: str) -> None:
                               "where the CPU has AMX or AVX-512-BF16 (auto chooses)")
 
 
-def _print_estimate(job, a, cams) -> None:
+def _print_estimate(job, cams) -> None:
     """The run's size, time bound and memory for this device and precision (run_estimate),
     and the panel's warning when a voxel spans less than a pixel."""
     import numpy as np
@@ -252,8 +227,8 @@ def _print_estimate(job, a, cams) -> None:
 
         device = "cuda" if torch.cuda.is_available() else "cpu"
     pixels = sum(c.width * c.height for c in cams)
-    print(describe(job.bbox, job.voxel_size, job.cube_size, job.params.nv, a.first_pass_nv, job.visibility_pass,
-                   device, a.precision, pixels), file=sys.stderr)
+    print(describe(job.bbox, job.voxel_size, job.cube_size, job.params.nv, job.config.first_pass_nv,
+                   job.visibility_pass, device, job.config.precision, pixels), file=sys.stderr)
     line, warning = footprint_note(cams, (np.asarray(job.bbox[:3]) + job.bbox[3:]) / 2, job.voxel_size)
     if line:
         print(line.lower()[0] + line[1:], file=sys.stderr)
@@ -288,7 +263,8 @@ def _write_mesh(path: str, cache, params, quiet: bool) -> None:
 def cmd_reconstruct(a) -> int:
     from .datasets import guess_format, load_dataset
     from .image_intrinsics import fit_intrinsics
-    from .job import Job, Params
+    from .job import Job
+    from .run_config import ADAPTIVE_BETA, Params, RunConfig
 
     ds = load_dataset(a.dataset, a.format)
     for w in ds.warnings:
@@ -328,30 +304,27 @@ def cmd_reconstruct(a) -> int:
     paths = _check_reconstruct_outputs(a, cams, out, cache, report)
     mesh_path = _check_mesh_output(a.mesh, paths) if a.mesh else None
     _check_precision(a.device, a.precision)
-    from .pipeline import RunOptions, reconstruct, write_outputs
+    from .pipeline import reconstruct, write_outputs
 
-    job = Job(
-        cameras=cams, bbox=bbox, voxel_size=voxel, cube_size=a.cube_size,
-        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=nv, subvoxel=a.subvoxel),
-        device=a.device, weights=a.weights,
-        outputs=paths,
-    )
     shard = tuple(int(x) for x in a.shard.split("/"))  # checked by _shard
     # The second run needs the whole first pass, so a shard runs one pass unless asked for
     # both (then reconstruct_two_pass says why it cannot).
-    job.visibility_pass = a.visibility_pass if a.visibility_pass is not None else shard[1] == 1
+    visibility_pass = a.visibility_pass if a.visibility_pass is not None else shard[1] == 1
     if a.visibility_pass is None and shard[1] > 1 and not a.quiet:
         print("a shard runs without the visibility pass (it needs the whole first pass); "
               "compare the merged result with a --no-visibility-pass run", file=sys.stderr)
-    job.up = a.up
-    job.skip_empty = bool(a.skip_empty)
+    config = RunConfig(
+        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=nv, subvoxel=a.subvoxel),
+        cube_size=a.cube_size, device=a.device, precision=a.precision, threads=a.threads, weights=a.weights,
+        view_pair_weights=a.view_pair_weights, method=a.method, pairs=a.pairs, fusion=a.fusion,
+        rejection=a.rejection, visibility_pass=visibility_pass, first_pass_nv=a.first_pass_nv,
+        skip_empty=bool(a.skip_empty), up=a.up, match_footprint=a.match_footprint, shard=shard,
+    )
+    job = Job(cameras=cams, bbox=bbox, voxel_size=voxel, config=config, outputs=paths)
     if not a.quiet:
-        _print_estimate(job, a, cams)
+        _print_estimate(job, cams)
     rec = reconstruct(
         job,
-        RunOptions(precision=a.precision, threads=a.threads, method=a.method, shard=shard, pairs=a.pairs,
-                   fusion=a.fusion, rejection=not a.no_rejection, view_pair_weights=a.view_pair_weights,
-                   match_footprint=not a.full_resolution, first_pass_nv=a.first_pass_nv),
         progress=None if a.quiet else _progress_bar(),
         log=None if a.quiet else (lambda m: print(m, file=sys.stderr)),
     )
@@ -373,7 +346,7 @@ def cmd_reconstruct(a) -> int:
 
 
 def cmd_merge(a) -> int:
-    from .job import Params
+    from .run_config import ADAPTIVE_BETA, Params
     from .output_paths import check_outputs, write_set
     from .ply import write_ply
     from .result_cache import load_cache, save_cache

@@ -1,19 +1,29 @@
-"""The job a reconstruction runs: cameras, volume and parameters, as one JSON file.
+"""The job a reconstruction runs: cameras, volume and the run's settings, as one JSON file.
 
 The Blender add-on writes `JOB_DIR/job.json`; `python -m surfacenet_addon.worker JOB_DIR`
 reads it. The CLI builds the same Job from a dataset. numpy only (Blender imports it).
+The run's settings are a RunConfig (run_config.py), whose serialised form is job.json's
+fields besides the cameras, the volume, the views and the outputs.
 
-job.json (version 1):
-    {"version": 1,
+job.json (version 2; version 1 files, without the fields marked *, still load):
+    {"version": 2,
      "cameras": [{"name", "K" 3×3, "R" 3×3, "t" 3, "width", "height", "image"}, ...],
-     "bbox": [x0, y0, z0, x1, y1, z1], "voxel_size": v, "cube_size": 32,
-     "tau": 0.7, "gamma": 0.8, "beta": null | 6.0, "nv": 5,
-     "device": "auto", "weights": null | path, "views": null | [names],
-     "outputs": {"ply": "points.ply", "cache": "result.npz", "report": "report.json"}}
-Relative image and output paths are relative to the job file's folder.
+     "bbox": [x0, y0, z0, x1, y1, z1], "voxel_size": v, "views": null | [names],
+     "outputs": {"ply": "points.ply", "cache": "result.npz", "report": "report.json"},
+     the RunConfig:
+     "tau": 0.7, "gamma": 0.8, "beta": null | 6.0, "nv": 5, "adaptive_iterations"*: 8,
+     "subvoxel": true, "cube_size": 32, "device": "auto", "precision"*: "auto",
+     "threads"*: null, "weights": null | path, "view_pair_weights"*: null | path,
+     "method"*: "surfacenet", "pairs"*: "learned", "fusion"*: "learned", "rejection"*: true,
+     "visibility_pass": true, "first_pass_nv"*: null, "skip_empty": false, "up": "auto",
+     "match_footprint"*: true, "shard"*: [0, 1], "cubes_per_batch"*: 4, "net_batch"*: null,
+     "memory_budget"*: null, "spool_dir"*: null, "devices"*: null}
+Relative image and output paths are relative to the job file's folder. A field not listed
+here, or of the wrong type, is refused with a message that names it.
 """
 from __future__ import annotations
 
+import copy
 import json
 import os
 from dataclasses import dataclass, field
@@ -22,45 +32,24 @@ import numpy as np
 
 from .camera import Camera
 from .errors import InputError
+from .run_config import (  # noqa: F401  (Params, UP_CHOICES: imported from here by many)
+    CONFIG_KEYS, RUN_CONFIG_VERSION, UP_CHOICES, Params, RunConfig, config_from_json, json_field,
+)
 
-#: Values of Job.up besides "auto" (network_frame.py).
-UP_CHOICES = ("+x", "-x", "+y", "-y", "+z", "-z")
+JOB_VERSION = RUN_CONFIG_VERSION
 
-JOB_VERSION = 1
+#: job.json's own keys besides the RunConfig's.
+JOB_KEYS = ("cameras", "bbox", "voxel_size", "views", "outputs")
 
 
-@dataclass
-class Params:
-    """Post-processing parameters: all of them can change without re-running the network."""
-
-    tau: float = 0.7
-    """Probability threshold τ (used when beta is None)."""
-    gamma: float = 0.8
-    """Ray-pooling vote ratio γ in [0, 1]; 0 disables thinning."""
-    beta: float | None = None
-    """Adaptive-threshold trade-off β; None means the constant threshold τ."""
-    nv: int = 5
-    """Number of view pairs fused per cube (N_v)."""
-    adaptive_iterations: int = 8
-    """Iterations of the adaptive threshold."""
-    subvoxel: bool = True
-    """Move each point to the probability-weighted centre of its 3×3×3 neighbourhood
-    (subvoxel.py); False gives voxel centres, the paper's output."""
-
-    def validate(self) -> None:
-        if not 0.0 < self.tau < 1.0:
-            raise InputError(f"tau must lie in (0, 1), got {self.tau}")
-        if not 0.0 <= self.gamma <= 1.0:
-            raise InputError(f"gamma must lie in [0, 1], got {self.gamma}")
-        if self.beta is not None and self.beta < 0:
-            raise InputError(f"beta must be non-negative, got {self.beta}")
-        if self.nv < 1:
-            raise InputError(f"nv must be at least 1, got {self.nv}")
+def _config_setting(name: str, doc: str):
+    """A Job attribute that reads and writes its RunConfig's field of that name."""
+    return property(lambda self: getattr(self.config, name), lambda self, v: setattr(self.config, name, v), doc=doc)
 
 
 @dataclass
 class Job:
-    """Everything one reconstruction needs."""
+    """Everything one reconstruction needs: the views, the volume, the run's settings."""
 
     cameras: list[Camera]
     """The views, with their image paths."""
@@ -68,31 +57,31 @@ class Job:
     """(6,) x0 y0 z0 x1 y1 z1 of the volume, world units."""
     voxel_size: float
     """Edge length of a voxel, world units."""
-    cube_size: int = 32
-    """Edge of the cubes the network sees (s)."""
-    params: Params = field(default_factory=Params)
-    device: str = "auto"
-    """"auto", "cpu", "cuda" or "cuda:N"."""
-    weights: str | None = None
-    """Weights file; None means the shipped weights."""
+    config: RunConfig = field(default_factory=RunConfig)
+    """How the run goes: τ, γ, β, N_v, cube size, device, passes... (run_config.py)."""
     outputs: dict = field(default_factory=lambda: {"ply": "points.ply", "cache": "result.npz", "report": "report.json"})
     """Output paths (relative ones resolve against base_dir)."""
     base_dir: str = "."
     """Folder that relative paths resolve against."""
-    visibility_pass: bool = True
-    """Run twice, the second run's pairs from the views that see the first run's points
-    (pipeline.reconstruct_two_pass). On by default: 1.4–1.7× the time for a much more
-    complete result (docs/MODEL_CARD.md); a sharded run must turn it off."""
-    skip_empty: bool = False
-    """Run a coarse pass first and the network only on the cubes near the surface it finds
-    (empty_space.py, pipeline.coarse_pass). Never on a shard."""
-    up: str = "auto"
-    """The scene's up for the network (network_frame.py): auto (from the cameras) or a grid
-    axis such as +z or -x."""
+
+    # Shortcuts to the settings every stage reads (the RunConfig holds them).
+    params = _config_setting("params", "The extraction's Params (τ, γ, β, N_v, sub-voxel).")
+    cube_size = _config_setting("cube_size", "Edge of the cubes the network sees (s).")
+    device = _config_setting("device", "auto, cpu, cuda, cuda:N or mps.")
+    weights = _config_setting("weights", "Weights file; None: the shipped weights.")
+    visibility_pass = _config_setting("visibility_pass", "Run twice (visibility_pass.py).")
+    skip_empty = _config_setting("skip_empty", "A coarse pass first (empty_space.py).")
+    up = _config_setting("up", "The scene's up for the network (network_frame.py).")
 
     def __post_init__(self):
         self.bbox = np.asarray(self.bbox, dtype=np.float64).reshape(6)
         self.voxel_size = float(self.voxel_size)
+
+    def with_config(self, **changes) -> "Job":
+        """A copy of the job whose RunConfig has these changes (the original keeps its own)."""
+        job = copy.copy(self)
+        job.config = self.config.replaced(**changes)
+        return job
 
     def output_path(self, key: str) -> str:
         p = self.outputs[key]
@@ -100,22 +89,11 @@ class Job:
 
     def to_json(self) -> dict:
         return {
-            "version": JOB_VERSION,
+            **self.config.to_json(),
             "cameras": [c.to_json() for c in self.cameras],
             "bbox": self.bbox.tolist(),
             "voxel_size": self.voxel_size,
-            "cube_size": self.cube_size,
-            "tau": self.params.tau,
-            "gamma": self.params.gamma,
-            "beta": self.params.beta,
-            "nv": self.params.nv,
-            "subvoxel": bool(self.params.subvoxel),
-            "device": self.device,
-            "weights": self.weights,
             "outputs": dict(self.outputs),
-            "visibility_pass": bool(self.visibility_pass),
-            "skip_empty": bool(self.skip_empty),
-            "up": self.up,
         }
 
     def save(self, path: str) -> None:
@@ -125,27 +103,7 @@ class Job:
         os.replace(tmp, path)
 
 
-_TYPE_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "a list",
-               dict: "an object"}
-
-
-def _field(d: dict, key: str, kind, default=None, nullable: bool = False):
-    """d[key] (default when absent) checked to be of `kind`; InputError naming the field
-    otherwise, so that a hand-edited job is a bad job, not an internal error."""
-    v = d.get(key, default)
-    if v is None and (nullable or default is None):
-        return v
-    number = isinstance(v, (int, float)) and not isinstance(v, bool) and v == v and abs(v) != float("inf")
-    if kind is float:
-        ok = number
-    elif kind is int:
-        ok = number and float(v) == int(v)
-    else:
-        ok = isinstance(v, kind)
-    if not ok:
-        raise InputError(f"job file field {key!r} must be {_TYPE_NAMES[kind]}"
-                         f"{' or null' if nullable else ''}, got {json.dumps(v)[:80]}")
-    return kind(v) if kind in (int, float) else v
+_field = json_field
 
 
 def _numbers(d: dict, key: str, n: int) -> list:
@@ -183,8 +141,11 @@ def job_from_json(d: dict, base_dir: str) -> Job:
     type is an InputError that names it."""
     if not isinstance(d, dict):
         raise InputError(f"job file must hold a JSON object, got {type(d).__name__}")
-    if d.get("version") != JOB_VERSION:
-        raise InputError(f"job file version {d.get('version')!r} is not supported (expected {JOB_VERSION})")
+    unknown = [k for k in d if k not in JOB_KEYS and k not in CONFIG_KEYS]
+    if unknown:
+        raise InputError(f"job file field {unknown[0]!r} is not known (a job file holds "
+                         f"{', '.join(JOB_KEYS)} and the run's settings: {', '.join(CONFIG_KEYS[1:])})")
+    config = config_from_json(d)  # the version first, then each setting's type
     for key in ("cameras", "bbox", "voxel_size"):
         if key not in d:
             raise InputError(f"job file has no {key!r}")
@@ -206,36 +167,14 @@ def job_from_json(d: dict, base_dir: str) -> Job:
         if missing:
             raise InputError(f"views not in the job: {', '.join(sorted(missing))}")
         cams = [c for c in cams if c.name in set(views)]
-    params = Params(
-        tau=_field(d, "tau", float, 0.7),
-        gamma=_field(d, "gamma", float, 0.8),
-        beta=_field(d, "beta", float, nullable=True),
-        nv=_field(d, "nv", int, 5),
-        subvoxel=_field(d, "subvoxel", bool, True),
-    )
     outputs = {"ply": "points.ply", "cache": "result.npz", "report": "report.json"}
     given = _field(d, "outputs", dict, nullable=True) or {}
     for k, v in given.items():
         if not isinstance(v, str):
             raise InputError(f"job file field 'outputs.{k}' must be a path (a string), got {json.dumps(v)[:80]}")
     outputs.update(given)
-    for key, kind in (("cube_size", int), ("device", str), ("visibility_pass", bool), ("up", str)):
-        _field(d, key, kind)
-    _field(d, "weights", str, nullable=True)
-    return Job(
-        cameras=cams,
-        bbox=d["bbox"],
-        voxel_size=d["voxel_size"],
-        cube_size=int(d.get("cube_size", 32)),
-        params=params,
-        device=d.get("device", "auto"),
-        weights=d.get("weights"),
-        outputs=outputs,
-        base_dir=base_dir,
-        visibility_pass=bool(d.get("visibility_pass", True)),
-        skip_empty=bool(d.get("skip_empty", False)),
-        up=str(d.get("up", "auto")),
-    )
+    return Job(cameras=cams, bbox=d["bbox"], voxel_size=d["voxel_size"], config=config, outputs=outputs,
+               base_dir=base_dir)
 
 
 def load_job(path: str) -> Job:

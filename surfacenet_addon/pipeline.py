@@ -1,167 +1,61 @@
 """One reconstruction, from a Job to a result cache and points.
 
-Stages (each timed for the report): load images and check the job; tile the volume and
-choose view pairs per cube; for batches of cubes build colored voxel cubes and run
-SurfaceNet on every pair; spool each cube's candidate voxels with their per-pair
-probabilities to disk as they come (candidate_spool.py), and read them back as the result
-cache; extract the surface with the job's τ, γ, β, N_v; write.
+The story (`reconstruct`): a coarse pass first when the job skips empty space
+(`coarse_pass`, empty_space.py); then the visibility pass's two runs (visibility_pass.py) or
+one run. One run (`run_once`) goes through named stages, each timed for the report:
 
-Memory follows the surface, not the volume: what every run needs (images, network, the
-per-cube plan) is checked up front, the candidate voxels after each batch; either check
-stops the run with a ResourceError that says what to change.
+1. plan (`plan_run`): tile the volume and choose geometric pairs (cube_plan.py), match the
+   photos' footprints, check the memory every run needs (memory_budget.py);
+2. runtime (`load_runtime`): devices and precision, the network, the images, the frame;
+3. pairs (`choose_pairs`): learned pairs, weights and early rejection (pair_weighting.py),
+   and in the visibility pass's second run the visible views' pairs;
+4. network loop (`network_loop`): for batches of cubes build colored voxel cubes, run
+   SurfaceNet on every pair and spool each cube's candidates to disk (candidate_spool.py),
+   checking the candidates' memory after each batch;
+5. cache (`assemble_cache`) and extraction with the job's τ, γ, β, N_v;
+6. report (`run_report`).
+`write_outputs` writes the points, the cache and the report as one set.
 """
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import os
 import threading
 import time
-import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from . import colored_voxel_cube as cvc_mod
-from .candidate_spool import CandidateSpool, row_bytes
+from .candidate_spool import CandidateSpool
 from .cube_batch import CANDIDATE_FLOOR, candidate_rays, process_batch
-from .errors import Cancelled, InputError, ResourceError
+from .errors import Cancelled, InputError
 from .footprint import TRAINED_FOOTPRINT_MAX, match_footprints, shrink_image
 from .images import load_image
 from .job import Job
 from .result_cache import ResultCache, save_cache
 from .runtime import choose_runtime, set_threads
 from .surface_extraction import extract_surface
-from .pair_weighting import PairPlan, plan_job_pairs
+from .pair_weighting import plan_job_pairs
 from .ply import write_ply
 from .output_paths import write_set
-from .view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
+from .view_pairs import PairRule
 from .empty_space import CoarsePass, cubes_near_points, occupied_points
-from .visibility import visibility_pairs
-from .volume import core_mask, cube_margin, make_grid, tile_cubes
+from .volume import core_mask, cube_margin
 from .inference import optimise
 from .network_frame import InFrame, camera_up, choose_frame
 from .surfacenet import SurfaceNet
 from .weights import load_weights
+from .cube_plan import JobPlan, plan_cubes
+from .memory_budget import candidate_memory, check_candidates, check_fixed, estimate_memory, memory_budget
+from .visibility_pass import FirstPass, PassInputs, ReusedRows, visible_view_pairs
+from . import visibility_pass
 
-
-@dataclass
-class RunOptions:
-    """How the pipeline runs (not what it computes)."""
-
-    precision: str = "auto"
-    """auto | fp32 | bf16 | fp16."""
-    cubes_per_batch: int = 4
-    """Cubes whose CVCs are built together; the network sees cubes_per_batch · N_v pairs."""
-    net_batch: int | None = None
-    """Pairs per network call (None: 8 at s = 32, 2 at s = 64 — the same speed, less memory)."""
-    threads: int | None = None
-    """Torch intra-op threads (None: all cores)."""
-    pair_rule: PairRule = field(default_factory=PairRule)
-    memory_budget: float | None = None
-    """Bytes the run may use; None: half of the available memory. Checked up front for
-    what every run needs (images, network, cube plan) and after each batch for the
-    candidate voxels found so far."""
-    method: str = "surfacenet"
-    """surfacenet, or photo-consistency (the classical baseline, for comparisons)."""
-    devices: list[str] | None = None
-    """Devices to spread batches over; None: the job's device, or every local GPU when the
-    job says auto and there are several."""
-    pairs: str = "learned"
-    """learned (r(θ, d, e_i, e_j), paper sec. 4.1) or geometric (the view_pairs rule)."""
-    fusion: str = "learned"
-    """learned (the softmax weights of r) or mean (every chosen pair weighs 1)."""
-    rejection: bool = True
-    """Skip the cubes the logistic model on the pair distances calls empty (paper sec. 5)."""
-    view_pair_weights: str | None = None
-    """e, r and rejection weights; None: the shipped ones (absent: geometric, mean, no rejection)."""
-    shard: tuple[int, int] = (0, 1)
-    """(i, n): run only every n-th batch of cubes, starting at batch i; `shards.merge_caches`
-    joins the n partial caches into exactly the single run's cache."""
-    spool_dir: str | None = None
-    """Folder of the candidate spool's (unlinked) temporary files; None: the folder of the
-    job's cache if it exists, else the system's temporary folder."""
-    match_footprint: bool = True
-    """Shrink the photos of views whose voxels would span more pixels than the network was
-    trained on (footprint.py); False: always the full resolution."""
-    visible_points: np.ndarray | None = None
-    """(N, 3) surface points of a first pass (visibility.py): every cube holding enough of
-    them takes its pairs from the views that see them. Set by reconstruct_two_pass."""
-    first_pass: "FirstPass | None" = None
-    """The first pass's result, when visible_points came from a run of the same job: the
-    cubes the visibility pass leaves alone keep its candidates instead of being run again."""
-    pair_slots: int | None = None
-    """Run the network on only the first pair_slots of each cube's N_v planned pairs (None:
-    all); the cache then holds that many. The visibility pass's first run, whose points only
-    choose the second run's views, is run this way (first_pass_nv)."""
-    first_pass_nv: int | None = None
-    """Pairs per cube of the visibility pass's first run (None: the job's N_v). With fewer than
-    N_v, the second run keeps the first run's result only where it found no surface."""
-    coarse: CoarsePass | None = field(default_factory=CoarsePass)
-    """How the coarse pass finds the cubes that can hold surface when the job skips empty
-    space (Job.skip_empty; empty_space.py); None: never."""
-    occupied_points: np.ndarray | None = None
-    """(N, 3) points of a coarse pass: only the cubes near them are planned (set by
-    reconstruct when the job skips empty space)."""
-
-
-@dataclass
-class JobPlan:
-    """What a run planned before the network: its cubes and geometric pairs (plan_cubes) and
-    its learned pairs, weights and rejection (plan_job_pairs). Both runs of the visibility
-    pass plan the same job, so the second takes the first's plan instead of embedding every
-    (cube, view) again."""
-
-    cubes: tuple
-    """plan_cubes' (grid, origins, pairs, weights, counts)."""
-    pairs: PairPlan
-    """plan_job_pairs' result for those cubes."""
-
-
-@dataclass
-class FirstPass:
-    """What the second run of the visibility pass takes over from the first. The second run
-    sets cache to None once it has copied what it keeps, so that the first run's candidates
-    do not stay in memory beside its own."""
-
-    cache: "ResultCache | None"
-    plan: JobPlan | None = None
-
-
-class _ReusedRows:
-    """The first run's candidate rows of the cubes the second run keeps (reused: (C,) bool),
-    handed to the spool in cube order as the second run's own cubes come."""
-
-    def __init__(self, cache: ResultCache, reused: np.ndarray, nv: int):
-        self.cache, self.reused, self.copied = cache, reused, 0
-        rows = np.flatnonzero(reused[cache.voxel_cube])
-        self.rows = rows[np.argsort(cache.voxel_cube[rows], kind="stable")]
-        self.pad = nv - cache.n_pairs  # a first run with fewer pairs: empty slots after its own
-        self.row_cube = cache.voxel_cube[self.rows]
-        #: Bytes the first run's candidates hold in memory until release().
-        self.held = row_bytes(nv) * len(cache.voxel_coords)
-
-    def copy(self, spool: CandidateSpool, upto: int, cube_done: np.ndarray) -> None:
-        """Spool the rows of the reused cubes below index upto not yet spooled."""
-        lo = self.copied
-        if upto <= lo:
-            return
-        a, b = np.searchsorted(self.row_cube, [lo, upto])
-        if b > a:
-            sel, c = self.rows[a:b], self.cache
-            probs, rays = c.voxel_pair_probs[sel], c.voxel_rays[sel]
-            if self.pad:
-                probs = np.pad(probs, ((0, 0), (0, self.pad)))
-                rays = np.pad(rays, ((0, 0), (0, 2 * self.pad)), constant_values=-1)
-            spool.append(coords=c.voxel_coords[sel], cube=c.voxel_cube[sel], core=c.voxel_core[sel],
-                         probs=probs, rays=rays, colors=c.voxel_colors[sel])
-        cube_done[lo:upto] |= self.reused[lo:upto]
-        self.copied = upto
-
-    def release(self) -> None:
-        self.cache = self.rows = self.row_cube = None
-        self.held = 0
+__all__ = ["reconstruct", "reconstruct_two_pass", "run_once", "coarse_pass", "write_outputs", "Reconstruction",
+           "plan_cubes", "estimate_memory", "FirstPass", "PassInputs", "JobPlan"]
 
 
 @dataclass
@@ -173,120 +67,18 @@ class Reconstruction:
     """The run's plan (for the visibility pass's second run)."""
 
 
-def _available_memory() -> float:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 8e9
-
-
-#: Bytes each cube the network will see keeps until the end of a run: its origin, pairs and
-#: weights in the plan and the cache, the pair planner's per-cube outputs, and slack.
-PLAN_BYTES_PER_CUBE = 256
-
-#: Cubes planned at a time in plan_cubes: its (chunk, 65, 3) test points and (chunk, V, V)
-#: angles are all that grows with the volume, and only for one chunk.
-PLAN_CHUNK = 2048
-
-#: The candidates' peak, as a multiple of their spooled bytes: the cache built from the
-#: spool, and the surface extraction's working set on top of it.
-CANDIDATE_PEAK_FACTOR = 2.0
-
-
-def estimate_memory(num_cubes: int, s: int, nv: int, image_bytes: float) -> float:
-    """Bytes a run needs whatever the surface: the decoded images, the network's working
-    set and the per-cube plan of the num_cubes cubes seen by a view pair. The candidate
-    voxels come on top, in proportion to the surface; `reconstruct` checks them as they
-    are spooled (`candidate_memory`)."""
-    network = 2e9 if s >= 64 else 1e9
-    return image_bytes + network + num_cubes * (PLAN_BYTES_PER_CUBE + 8 * nv)
-
-
-def candidate_memory(spooled_bytes: float) -> float:
-    """Peak bytes of the candidate voxels once the spool is read back and extracted."""
-    return CANDIDATE_PEAK_FACTOR * spooled_bytes
-
-
-def _load_views(job: Job, progress=None, cameras=None):
-    """The job's images as (H, W, 3) uint8, each checked against its camera's size and, when
-    `cameras` (footprint.match_footprints) has a smaller size for it, shrunk to that."""
-    images = []
-    for i, cam in enumerate(job.cameras):
-        if not cam.image_path:
-            raise InputError(f"camera {cam.name!r} has no image")
-        img = load_image(cam.image_path, expected_size=(cam.width, cam.height))
-        images.append(shrink_image(img, cameras[i]) if cameras is not None else img)
-        if progress:
-            progress("load", i + 1, len(job.cameras))
-    return images
-
-
-def plan_cubes(job: Job, rule: PairRule):
-    """Tile the volume and choose view pairs. Returns grid, cube origins (C, 3), pairs
-    (C, nv, 2), weights (C, nv) for the cubes that at least one pair sees, and counts."""
-    grid = make_grid(job.bbox, job.voxel_size)
-    s = job.cube_size
-    if s % 4:
-        raise InputError(f"cube size must be a multiple of 4, got {s}")
-    origins = tile_cubes(grid, s)
-    K = np.stack([c.K for c in job.cameras])
-    R = np.stack([c.R for c in job.cameras])
-    t = np.stack([c.t for c in job.cameras])
-    sizes = np.array([[c.width, c.height] for c in job.cameras], float)
-    cam_centers = np.stack([c.center for c in job.cameras])
-    nv = job.params.nv
-    # Chunked: only the seen cubes' pairs and each view's best coverage outlive a chunk.
-    best_cov = np.zeros(len(job.cameras))
-    kept = []
-    two_see = False  # some cube is seen by two views: no pair then means the angle limit
-    for a in range(0, len(origins), PLAN_CHUNK):
-        o = origins[a : a + PLAN_CHUNK]
-        pts = cube_test_points(o, grid.origin, grid.voxel_size, s)
-        cov = view_coverage(pts, K, R, t, sizes)
-        ang = pair_angles(pts[:, -1], cam_centers)
-        np.maximum(best_cov, cov.max(0), out=best_cov)
-        two_see = two_see or bool(((cov >= rule.min_coverage).sum(1) >= 2).any())
-        p, w, _ = select_pairs(cov, ang, nv, rule)
-        seen = w.sum(1) > 0
-        kept.append((o[seen], p[seen], w[seen]))
-    n_seen = sum(len(k[0]) for k in kept)
-    blind = [c.name for v, c in enumerate(job.cameras) if best_cov[v] == 0]
-    if len(blind) == len(job.cameras):
-        raise InputError("no camera sees the volume: check the box and the cameras")
-    if blind:
-        raise InputError(
-            f"camera{'s' if len(blind) > 1 else ''} {', '.join(repr(b) for b in blind)} "
-            "do{} not see the volume; leave {} out (--views) or enlarge the box".format(
-                "" if len(blind) > 1 else "es", "them" if len(blind) > 1 else "it"
-            )
-        )
-    if not n_seen and two_see:
-        raise InputError(f"no view pair qualifies: the cameras that see the same part of the volume are all less "
-                         f"than {rule.min_angle:g}° or more than {rule.max_angle:g}° apart as seen from it (the pair "
-                         "angle limit); add photos taken in between")
-    if not n_seen:
-        raise InputError("no two cameras see a common part of the volume (fewer than two usable views)")
-    counts = {"cubes_in_volume": int(len(origins)), "cubes_unseen": int(len(origins) - n_seen)}
-    o, p, w = (np.concatenate(x) for x in zip(*kept))
-    return grid, o, p, w, counts
-
-
-def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
-    """Run a job (twice when job.visibility_pass: reconstruct_two_pass). progress(stage, done,
+def reconstruct(job: Job, progress=None, log=None, cancel=None) -> Reconstruction:
+    """Run a job with its RunConfig (job.config): a coarse pass first when it skips empty
+    space, then two runs when it has the visibility pass, else one. progress(stage, done,
     total), log(message) and cancel() → bool are optional callbacks; cancel returning True
     stops the run with Cancelled before anything is written."""
-    options = options or RunOptions()
-    coarse_report = None
-    if job.skip_empty and options.coarse is not None and options.occupied_points is None and options.shard[1] == 1:
-        options, coarse_report = coarse_pass(job, options, progress, log, cancel)
+    inputs, coarse_report = PassInputs(), None
+    if job.skip_empty and job.config.shard[1] == 1:
+        inputs, coarse_report = coarse_pass(job, progress, log, cancel)
     if job.visibility_pass:
-        rec = reconstruct_two_pass(job, options, progress, log, cancel)
+        rec = reconstruct_two_pass(job, inputs, progress, log, cancel)
     else:
-        rec = _reconstruct_once(job, options, progress, log, cancel)
+        rec = run_once(job, inputs, progress, log, cancel)
     if coarse_report is not None:
         rec.report["coarse_pass"] = coarse_report
         rec.report["seconds"]["coarse_pass"] = coarse_report["seconds"]
@@ -294,40 +86,67 @@ def reconstruct(job: Job, options: RunOptions | None = None, progress=None, log=
     return rec
 
 
-def coarse_pass(job: Job, options: RunOptions, progress=None, log=None, cancel=None) -> tuple[RunOptions, dict]:
-    """Run the job once on a grid options.coarse.factor times coarser (empty_space.py) and
-    return the options for the fine run, whose plan then keeps only the cubes near the coarse
+def reconstruct_two_pass(job: Job, inputs: PassInputs | None = None, progress=None, log=None,
+                         cancel=None) -> Reconstruction:
+    """The visibility pass's two runs of the job (visibility_pass.reconstruct_two_pass)."""
+    return visibility_pass.reconstruct_two_pass(job, inputs, run_once, progress, log, cancel)
+
+
+def coarse_pass(job: Job, progress=None, log=None, cancel=None) -> tuple[PassInputs, dict]:
+    """Run the job once on a grid RunConfig.coarse.factor times coarser (empty_space.py) and
+    return the inputs of the fine run, whose plan then keeps only the cubes near the coarse
     surface, with what the coarse pass found for the report."""
-    cp = options.coarse
+    cp = job.config.coarse or CoarsePass()
     log = log or (lambda m: None)
     progress = progress or (lambda *a: None)
-    coarse_job = copy.copy(job)
+    coarse_job = job.with_config(visibility_pass=False, skip_empty=False,
+                                 params=dataclasses.replace(job.params, nv=min(cp.nv, job.params.nv), subvoxel=False))
     coarse_job.voxel_size = job.voxel_size * cp.factor
-    coarse_job.visibility_pass = False
-    coarse_job.skip_empty = False
-    coarse_job.params = dataclasses.replace(job.params, nv=min(cp.nv, job.params.nv), subvoxel=False)
     t0 = time.perf_counter()
-    coarse = _reconstruct_once(coarse_job, dataclasses.replace(options, pair_slots=None, first_pass=None, visible_points=None),
-                               lambda st, d, t: progress(f"coarse_{st}", d, t), log, cancel)
+    coarse = run_once(coarse_job, PassInputs(), lambda st, d, t: progress(f"coarse_{st}", d, t), log, cancel)
     points = occupied_points(coarse.cache, coarse_job.params.nv, cp.threshold)
     report = {"factor": cp.factor, "threshold": cp.threshold, "pad": cp.pad, "nv": coarse_job.params.nv,
               "coarse_cubes": int(coarse.report["cubes_processed"]), "occupied_voxels": int(len(points)),
               "seconds": round(time.perf_counter() - t0, 3)}
     log(f"coarse pass ({cp.factor}× voxels): {len(points):,} occupied voxels in {report['coarse_cubes']} cubes")
-    return dataclasses.replace(options, occupied_points=points), report
+    return PassInputs(occupied_points=points), report
 
 
-def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, cancel=None) -> Reconstruction:
-    """One run of the pipeline (reconstruct)."""
+class _Clock:
+    """The seconds of each stage, summed over its laps (the report's "seconds")."""
+
+    def __init__(self):
+        self.start, self.seconds = time.perf_counter(), {}
+
+    def lap(self, name: str, t0: float) -> None:
+        self.seconds[name] = round(self.seconds.get(name, 0.0) + time.perf_counter() - t0, 3)
+
+
+def run_once(job: Job, inputs: PassInputs | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
+    """One run of the pipeline: plan, runtime, pairs, network loop, cache, extraction, report."""
+    inputs = inputs or PassInputs()
     progress = progress or (lambda *a: None)
     log = log or (lambda m: None)
     cancel = cancel or (lambda: False)
-    t_start = time.perf_counter()
-    timings = {}
+    clock = _Clock()
+    check_job(job)
+    plan = plan_run(job, inputs, progress, log, clock)
+    rt = load_runtime(job, plan, progress, clock)
+    chosen = choose_pairs(job, plan, rt, inputs, log, clock)
+    if cancel():
+        raise Cancelled("cancelled")
+    loop = network_loop(job, plan, rt, chosen, inputs, progress, cancel, clock)
+    t0 = loop.t_cache
+    cache = assemble_cache(job, plan, chosen, loop)
+    progress("extract", 0, 1)
+    surface = extract_surface(cache, dataclasses.replace(job.params, nv=chosen.nv))
+    clock.lap("extract", t0)
+    report = run_report(job, plan, rt, chosen, loop, cache, surface, clock)
+    return Reconstruction(cache=cache, surface=surface, report=report, plan=chosen.job_plan)
 
-    def lap(name, t0):
-        timings[name] = round(timings.get(name, 0.0) + time.perf_counter() - t0, 3)
 
+def check_job(job: Job) -> None:
+    """InputError for a job no run can take: bad parameters, fewer than two views, names twice."""
     job.params.validate()
     if len(job.cameras) < 2:
         raise InputError(f"at least two views are needed, the job has {len(job.cameras)}")
@@ -335,13 +154,37 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     if len(set(names)) != len(names):
         raise InputError("camera names must be unique")
 
+
+@dataclass
+class RunPlan:
+    """The plan stage's result: the cubes and their geometric pairs, the cameras as the
+    network sees the photos, and the memory every run needs."""
+
+    cubes: tuple
+    """plan_cubes' (grid, origins, pairs, weights, counts), after the coarse pass's filter."""
+    planned: JobPlan | None
+    """The first run's plan, when this is the visibility pass's second run."""
+    cameras: list
+    """The cameras of the photos as the network sees them (footprint.match_footprints)."""
+    footprints: dict
+    need: float
+    """Bytes every run needs (memory_budget.estimate_memory)."""
+    budget: float
+    rule: PairRule
+
+
+def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunPlan:
+    """Plan stage: the cubes and geometric pairs (or the first run's), the coarse pass's
+    filter, the photos' footprints, and the memory check of what every run needs."""
     t0 = time.perf_counter()
     progress("select", 0, 1)
-    planned = options.first_pass.plan if options.first_pass is not None else None
-    cubes = planned.cubes if planned is not None else plan_cubes(job, options.pair_rule)
+    rule = job.config.pair_rule or PairRule()
+    planned = inputs.first_pass.plan if inputs.first_pass is not None else None
+    cubes = planned.cubes if planned is not None else plan_cubes(job, rule)
     grid, origins, pairs, weights, counts = cubes
-    if planned is None and options.occupied_points is not None:
-        near = cubes_near_points(grid, origins, job.cube_size, options.occupied_points, options.coarse.pad)
+    if planned is None and inputs.occupied_points is not None:
+        pad = (job.config.coarse or CoarsePass()).pad
+        near = cubes_near_points(grid, origins, job.cube_size, inputs.occupied_points, pad)
         if near.any():  # a coarse pass that found nothing at all proves nothing: run every cube
             counts = {**counts, "cubes_empty_coarse": int((~near).sum())}
             origins, pairs, weights = origins[near], pairs[near], weights[near]
@@ -353,36 +196,52 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     # From here on the cameras are those of the photos as the network sees them.
     centre = grid.origin + (grid.shape - 1) / 2 * grid.voxel_size
     cameras, footprints = match_footprints(job.cameras, centre, grid.voxel_size,
-                                           TRAINED_FOOTPRINT_MAX if options.match_footprint else float("inf"))
+                                           TRAINED_FOOTPRINT_MAX if job.config.match_footprint else float("inf"))
     if footprints["views_shrunk"]:
         log(f"voxels span {footprints['footprint_px_median']:.1f} px (median view), more than the "
             f"{TRAINED_FOOTPRINT_MAX:g} px the network was trained on: {footprints['views_shrunk']} photos "
             f"shrunk by {', '.join(map(str, footprints['shrink_factors']))}×")
     image_bytes = sum(c.width * c.height * 3 * 4 for c in cameras)
     need = estimate_memory(len(origins), s, nv, image_bytes)
-    budget = options.memory_budget or 0.5 * _available_memory()
-    if need > budget:
-        raise ResourceError(
-            f"the job needs about {need / 1e9:.1f} GB before any surface is found (the images, the network and "
-            f"the plan of {len(origins):,} cubes of {s}³ voxels seen by two views), more than the "
-            f"{budget / 1e9:.1f} GB available: use a larger voxel size or a smaller box"
-        )
-    lap("select", t0)
+    budget = memory_budget(job.config.memory_budget)
+    check_fixed(need, budget, len(origins), s)
+    clock.lap("select", t0)
     log(f"{counts['cubes_in_volume']} cubes in the volume, {len(origins)} seen by a view pair")
+    return RunPlan(cubes=cubes, planned=planned, cameras=cameras, footprints=footprints, need=need, budget=budget,
+                   rule=rule)
 
+
+@dataclass
+class Runtime:
+    """The runtime stage's result: one (model, runtime, views) per device, and what the
+    report says of them."""
+
+    workers: list
+    """(model, runtime.Runtime, colored_voxel_cube.ViewStack) per device; batches go round-robin."""
+    runtime: object
+    """The first device's runtime (the report's device and precision)."""
+    devices: list
+    threads: int
+    weights_meta: dict
+    frame: object
+    """network_frame's frame: the scene's up as the network's z."""
+
+
+def load_runtime(job: Job, plan: RunPlan, progress, clock: _Clock) -> Runtime:
+    """Runtime stage: threads, devices and precision, the model, the images, the frame."""
+    cfg, cameras = job.config, plan.cameras
     t0 = time.perf_counter()
-    threads = set_threads(options.threads)
-    devices = options.devices or _local_devices(job.device)
-    runtimes = [choose_runtime(d, options.precision) for d in devices]
-    runtime = runtimes[0]
-    if options.method == "photo-consistency":
+    threads = set_threads(cfg.threads)
+    devices = cfg.devices or _local_devices(job.device)
+    runtimes = [choose_runtime(d, cfg.precision) for d in devices]
+    if cfg.method == "photo-consistency":
         from .photo_consistency import PhotoConsistency
 
         model, weights_meta = PhotoConsistency(), {"method": "photo-consistency"}
-    elif options.method == "surfacenet":
+    elif cfg.method == "surfacenet":
         model, weights_meta = load_weights(job.weights, device="cpu")
     else:
-        raise InputError(f"unknown method {options.method!r} (surfacenet or photo-consistency)")
+        raise InputError(f"unknown method {cfg.method!r} (surfacenet or photo-consistency)")
     images = _load_views(job, progress, cameras)
     K = np.stack([c.K for c in cameras])
     R = np.stack([c.R for c in cameras])
@@ -403,48 +262,86 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
 
     workers = [(device_model(rt), rt, cvc_mod.ViewStack(images, K, R, t, device=rt.device)) for rt in runtimes]
     del images
-    lap("load", t0)
-    # Learned pairs and weights, early rejection: rejected cubes leave the plan (and the
-    # cache) like the unseen ones, so every shard still plans the same cubes.
-    t0 = time.perf_counter()
-    if planned is not None:
-        plan = planned.pairs
-    else:
-        plan = plan_job_pairs(cameras, workers[0][2], grid, origins, s, nv, (pairs, weights), options.pairs,
-                              options.fusion, options.rejection, options.view_pair_weights, options.pair_rule, log)
-    job_plan = JobPlan(cubes=cubes, pairs=plan)
-    origins, pairs, weights = origins[plan.keep], plan.pairs[plan.keep], plan.weights[plan.keep]
-    if options.pair_slots is not None and options.pair_slots < nv:
-        nv = int(options.pair_slots)  # the cache, the spool and the extraction follow
-        pairs, weights = pairs[:, :nv], weights[:, :nv]
-    repaired = None
-    reused = np.zeros(len(origins), bool)
-    first = options.first_pass.cache if options.first_pass is not None else None
-    if options.visible_points is not None:
-        vp, vw, repaired, held_points = visibility_pairs(cameras, options.visible_points, grid, origins, s, nv,
-                                                         options.pair_rule)
-        pairs = np.where(repaired[:, None, None], vp, pairs)
-        weights = np.where(repaired[:, None], vw, weights)
-        # The cubes it leaves alone would be run again with the same pairs: they keep the first
-        # run's candidates, pairs and (learned) weights. Same job, same plan, same cubes; the
-        # check is for safety.
-        if first is not None and np.array_equal(first.cube_origins, origins) and first.n_pairs <= nv:
-            # A first run of fewer pairs leaves more ghosts in free space: its result is kept
-            # only where it found no surface point, the other cubes run again with N_v pairs.
-            reused = ~repaired if first.n_pairs == nv else ~repaired & (held_points == 0)
-            fp, fw = _pad_slots(first.cube_pairs, first.cube_pair_weights, nv)
-            pairs = np.where(reused[:, None, None], fp, pairs)
-            weights = np.where(reused[:, None], fw, weights)
-        elif first is not None:
-            log("visibility pass: the first run planned other cubes; running every cube again")
-    lap("select", t0)
-    if cancel():
-        raise Cancelled("cancelled")
+    clock.lap("load", t0)
+    return Runtime(workers=workers, runtime=runtimes[0], devices=devices, threads=threads,
+                   weights_meta=weights_meta, frame=frame)
 
-    margin = cube_margin(s)
+
+@dataclass
+class ChosenPairs:
+    """The pairs stage's result: the cubes the network will see, their pairs and weights."""
+
+    origins: np.ndarray
+    """(C, 3) global voxel index of each cube's first voxel."""
+    pairs: np.ndarray
+    """(C, nv, 2) view indices, best first; −1 padding."""
+    weights: np.ndarray
+    """(C, nv) fusion weights."""
+    nv: int
+    """Pair slots per cube (N_v, or the first run's fewer)."""
+    pair_plan: object
+    """pair_weighting.PairPlan (counts of the learned selection and rejection)."""
+    job_plan: JobPlan
+    repaired: np.ndarray | None
+    """(C,) cubes given the visible views' pairs (visibility pass's second run), else None."""
+    reused: np.ndarray
+    """(C,) cubes that keep the first run's candidates."""
+
+
+def choose_pairs(job: Job, plan: RunPlan, rt: Runtime, inputs: PassInputs, log, clock: _Clock) -> ChosenPairs:
+    """Pairs stage: learned pairs and weights and early rejection (rejected cubes leave the
+    plan and the cache like the unseen ones, so every shard still plans the same cubes), then
+    the visibility pass's visible views' pairs when it hands the run its first points."""
+    cfg = job.config
+    t0 = time.perf_counter()
+    grid, origins, pairs, weights, _ = plan.cubes
+    s, nv = job.cube_size, job.params.nv
+    if plan.planned is not None:
+        pair_plan = plan.planned.pairs
+    else:
+        pair_plan = plan_job_pairs(plan.cameras, rt.workers[0][2], grid, origins, s, nv, (pairs, weights), cfg.pairs,
+                                   cfg.fusion, cfg.rejection, cfg.view_pair_weights, plan.rule, log)
+    job_plan = JobPlan(cubes=plan.cubes, pairs=pair_plan)
+    keep = pair_plan.keep
+    origins, pairs, weights = origins[keep], pair_plan.pairs[keep], pair_plan.weights[keep]
+    if inputs.pair_slots is not None and inputs.pair_slots < nv:
+        nv = int(inputs.pair_slots)  # the cache, the spool and the extraction follow
+        pairs, weights = pairs[:, :nv], weights[:, :nv]
+    repaired, reused = None, np.zeros(len(origins), bool)
+    if inputs.visible_points is not None:
+        pairs, weights, repaired, reused = visible_view_pairs(plan.cameras, inputs, grid, origins, s, nv, plan.rule,
+                                                              pairs, weights, log)
+    clock.lap("select", t0)
+    return ChosenPairs(origins=origins, pairs=pairs, weights=weights, nv=nv, pair_plan=pair_plan,
+                       job_plan=job_plan, repaired=repaired, reused=reused)
+
+
+@dataclass
+class LoopResult:
+    """The network loop's result: the spooled candidates read back, and what was done."""
+
+    rows: dict
+    """The spool's columns (coords, cube, core, probs, rays, colors)."""
+    spooled: int
+    """Bytes the spool held."""
+    cube_done: np.ndarray
+    """(C,) the network ran on the cube here or in the first run (False: another shard's)."""
+    t_cache: float
+    """When the read-back began (the extract stage's clock)."""
+
+
+def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inputs: PassInputs, progress, cancel,
+                 clock: _Clock) -> LoopResult:
+    """Network loop stage: this shard's batches of cubes through the network, their
+    candidates spooled to disk batch by batch (candidate_spool.py), so that memory follows
+    the surface found so far and the running check stops a run whose surface outgrows the
+    budget; the reused cubes' rows go in between, in cube order."""
+    grid = plan.cubes[0]
+    origins, pairs, weights, nv, reused = chosen.origins, chosen.pairs, chosen.weights, chosen.nv, chosen.reused
+    s, cameras, workers = job.cube_size, plan.cameras, rt.workers
     n_cubes = len(origins)
-    step = options.cubes_per_batch
-    shard_i, shard_n = options.shard
+    step = job.config.cubes_per_batch
+    shard_i, shard_n = job.config.shard
     if not (shard_n >= 1 and 0 <= shard_i < shard_n):
         raise InputError(f"shard must be I/N with 0 <= I < N, got {shard_i}/{shard_n}")
     # Shards split by batch, not by cube, so each batch is computed exactly as in a single
@@ -454,7 +351,8 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     mine = [bi for bi in range(len(batches)) if bi % shard_n == shard_i]
     n_mine = int(sum(len(batches[bi]) for bi in mine))
     cube_done = np.zeros(n_cubes, bool)
-    kept = _ReusedRows(first, reused, nv) if reused.any() else None
+    first = inputs.first_pass.cache if inputs.first_pass is not None else None
+    kept = ReusedRows(first, reused, nv) if reused.any() else None
     # The first run's candidates stay in memory until the end of the network stage, the
     # spool is on disk until then: the larger of the two bounds the running check.
     held = kept.held if kept else 0
@@ -463,11 +361,10 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
     def run_batch(j, bi):
         model_j, rt_j, views_j = workers[j % len(workers)]
         b_idx = batches[bi]
-        return process_batch(model_j, rt_j, views_j, grid, origins[b_idx], pairs[b_idx], weights[b_idx], s, options, timings)
+        return process_batch(model_j, rt_j, views_j, grid, origins[b_idx], pairs[b_idx], weights[b_idx], s,
+                             job.config, clock.seconds)
 
-    # Candidates go to disk batch by batch (candidate_spool.py): memory follows the surface
-    # found so far, and the running check stops a run whose surface outgrows the budget.
-    with CandidateSpool(nv, _spool_folder(job, options)) as spool:
+    with CandidateSpool(nv, _spool_folder(job)) as spool:
         for bi, results in _map_in_order(run_batch, mine, len(workers), cancel):
             b_idx = batches[bi]
             t_rays = time.perf_counter()  # the candidates' rays, core flags and the spool
@@ -490,25 +387,27 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
                     colors=colors,
                 )
             cube_done[b_idx] = True
-            lap("rays", t_rays)
+            clock.lap("rays", t_rays)
             done = int(cube_done[todo].sum())
-            if need + max(held, candidate_memory(spool.nbytes)) > budget:
-                raise ResourceError(
-                    f"the surface is larger than memory allows: after {done:,} of {n_mine:,} cubes its "
-                    f"{spool.rows:,} candidate voxels would already need about "
-                    f"{(need + max(held, candidate_memory(spool.nbytes))) / 1e9:.1f} GB with the rest of the run, more than the "
-                    f"{budget / 1e9:.1f} GB available: use a larger voxel size or a smaller box around the object"
-                )
+            check_candidates(plan.need, held, spool.nbytes, spool.rows, plan.budget, done, n_mine)
             progress("network", done, n_mine)
         if kept:
             kept.copy(spool, n_cubes, cube_done)
             kept.release()
-        if options.first_pass is not None:
-            options.first_pass.cache = first = None  # copied: free the first run's candidates
-        del workers  # the models and images are no longer needed: free them before the cache
+        if inputs.first_pass is not None:
+            inputs.first_pass.cache = first = None  # copied: free the first run's candidates
+        rt.workers = workers = None  # the models and images are no longer needed: free them before the cache
 
         t0 = time.perf_counter()
         rows, spooled = spool.read(), spool.nbytes
+    return LoopResult(rows=rows, spooled=spooled, cube_done=cube_done, t_cache=t0)
+
+
+def assemble_cache(job: Job, plan: RunPlan, chosen: ChosenPairs, loop: LoopResult) -> ResultCache:
+    """Cache stage: the plan and the spooled candidates as one ResultCache (its rows handed
+    over, not copied)."""
+    grid, s = plan.cubes[0], job.cube_size
+    rows = loop.rows
     cache = ResultCache(
         version=1,
         voxel_size=float(grid.voxel_size),
@@ -516,114 +415,80 @@ def _reconstruct_once(job: Job, options: RunOptions, progress=None, log=None, ca
         origin=grid.origin.astype(np.float64),
         grid_shape=grid.shape.astype(np.int64),
         cube_size=int(s),
-        cube_margin=int(margin),
-        cube_origins=origins.astype(np.int32),
-        cube_pairs=pairs.astype(np.int16),
-        cube_pair_weights=weights.astype(np.float32),
+        cube_margin=int(cube_margin(s)),
+        cube_origins=chosen.origins.astype(np.int32),
+        cube_pairs=chosen.pairs.astype(np.int16),
+        cube_pair_weights=chosen.weights.astype(np.float32),
         voxel_coords=rows["coords"],
         voxel_cube=rows["cube"],
         voxel_core=rows["core"],
         voxel_pair_probs=rows["probs"],
         voxel_rays=rows["rays"],
         voxel_colors=rows["colors"],
-        camera_names=np.array(names),
-        cube_done=cube_done,
+        camera_names=np.array([c.name for c in job.cameras]),
+        cube_done=loop.cube_done,
     )
-    del rows
-    progress("extract", 0, 1)
-    surface = extract_surface(cache, dataclasses.replace(job.params, nv=nv))
-    lap("extract", t0)
+    loop.rows = None
+    return cache
 
+
+def run_report(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, loop: LoopResult, cache: ResultCache,
+               surface, clock: _Clock) -> dict:
+    """Report stage: what the run planned, ran, found and took (report.json)."""
+    grid, _, _, _, counts = plan.cubes
+    p, spooled = job.params, loop.spooled
     report = {
         **counts,
-        "cubes_rejected": int(plan.counts["cubes_rejected"]),
-        "view_selection": plan.counts,
-        **({"visibility_pass": {"cubes_repaired": int(repaired.sum()), "cubes_reused": int(reused.sum())}}
-           if repaired is not None else {}),
-        "cubes_processed": int(cube_done.sum()),
-        "shard": [shard_i, shard_n],
-        "view_pairs": int((weights > 0).sum()),
+        "cubes_rejected": int(chosen.pair_plan.counts["cubes_rejected"]),
+        "view_selection": chosen.pair_plan.counts,
+        **({"visibility_pass": {"cubes_repaired": int(chosen.repaired.sum()), "cubes_reused": int(chosen.reused.sum())}}
+           if chosen.repaired is not None else {}),
+        "cubes_processed": int(loop.cube_done.sum()),
+        "shard": list(job.config.shard),
+        "view_pairs": int((chosen.weights > 0).sum()),
         "candidate_voxels": int(len(cache.voxel_coords)),
-        "memory_bytes": {"budget": int(budget), "fixed": int(need), "candidates_spooled": int(spooled),
+        "memory_bytes": {"budget": int(plan.budget), "fixed": int(plan.need), "candidates_spooled": int(spooled),
                          "candidates_peak": int(candidate_memory(spooled))},
         "points": int(len(surface.points)),
         "views": len(job.cameras),
-        "footprint": footprints,
-        "network_up": frame.up,
+        "footprint": plan.footprints,
+        "network_up": rt.frame.up,
         "camera_up_agreement": round(camera_up(job.cameras)[1], 3),
         "grid_shape": grid.shape.tolist(),
         "voxel_size": grid.voxel_size,
-        "cube_size": s,
-        "params": {"tau": job.params.tau, "gamma": job.params.gamma, "beta": job.params.beta, "nv": nv,
-                   "subvoxel": job.params.subvoxel},
-        **runtime.describe(),
-        "devices": devices,
-        "threads": threads,
-        "method": options.method,
+        "cube_size": job.cube_size,
+        "params": {"tau": p.tau, "gamma": p.gamma, "beta": p.beta, "nv": chosen.nv, "subvoxel": p.subvoxel},
+        **rt.runtime.describe(),
+        "devices": rt.devices,
+        "threads": rt.threads,
+        "method": job.config.method,
         "weights": job.weights or "shipped",
-        "weights_meta": weights_meta,
-        "seconds": timings,
+        "weights_meta": rt.weights_meta,
+        "seconds": clock.seconds,
     }
-    report["seconds"]["total"] = round(time.perf_counter() - t_start, 3)
-    return Reconstruction(cache=cache, surface=surface, report=report, plan=job_plan)
+    report["seconds"]["total"] = round(time.perf_counter() - clock.start, 3)
+    return report
 
 
-def _pad_slots(pairs: np.ndarray, weights: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray]:
-    """(C, k, 2) pairs and (C, k) weights of k ≤ nv slots → nv slots: the extra ones empty
-    (view −1, weight 0), which fusion and ray pooling skip."""
-    extra = nv - pairs.shape[1]
-    if extra <= 0:
-        return pairs, weights
-    return (np.pad(pairs, ((0, 0), (0, extra), (0, 0)), constant_values=-1),
-            np.pad(weights, ((0, 0), (0, extra))))
+def _load_views(job: Job, progress=None, cameras=None):
+    """The job's images as (H, W, 3) uint8, each checked against its camera's size and, when
+    `cameras` (footprint.match_footprints) has a smaller size for it, shrunk to that."""
+    images = []
+    for i, cam in enumerate(job.cameras):
+        if not cam.image_path:
+            raise InputError(f"camera {cam.name!r} has no image")
+        img = load_image(cam.image_path, expected_size=(cam.width, cam.height))
+        images.append(shrink_image(img, cameras[i]) if cameras is not None else img)
+        if progress:
+            progress("load", i + 1, len(job.cameras))
+    return images
 
 
-def reconstruct_two_pass(job: Job, options: RunOptions | None = None, progress=None, log=None, cancel=None) -> Reconstruction:
-    """Run the job, then again with each cube's pairs chosen among the views that see the
-    first run's points (visibility.py) and fused by the plain mean; the second run takes the
-    first's plan, and cubes without enough first-run points keep the first run's result
-    (1.4–1.7× one run's time in all). options.first_pass_nv runs the first run on fewer
-    pairs (then only the cubes where it found nothing keep its result). The result (cache,
-    points, report) is the second run's, with the first run's points and seconds under
-    report["visibility_pass"] and the two runs' stages summed in report["seconds"]. Not on a
-    shard: the second run needs all of the first run's points."""
-    options = options or RunOptions()
-    if options.shard[1] > 1:
-        raise InputError("the visibility pass needs the whole first pass: it cannot run on a shard "
-                         "(turn it off: --no-visibility-pass, job.visibility_pass = False)")
-    log = log or (lambda m: None)
-    progress = progress or (lambda *a: None)
-    # Stages of the two runs get names of their own (pass1_network, pass2_network, ...), so
-    # that a progress bar keyed by stage (operators/worker_run.STAGE_SPANS) moves through
-    # both; the second run's extraction and writing keep theirs.
-    first_nv = min(options.first_pass_nv or job.params.nv, job.params.nv)
-    first = _reconstruct_once(job, dataclasses.replace(options, pair_slots=first_nv),
-                              lambda st, d, t: progress(f"pass1_{st}", d, t), log, cancel)
-    points, first_secs = first.surface.points, first.report["seconds"]
-    carried = FirstPass(cache=first.cache, plan=first.plan)
-    del first  # the second run frees the cache once it has copied the cubes it reuses
-    log(f"visibility pass: {len(points):,} first-pass points choose the views")
-    second = _reconstruct_once(job, dataclasses.replace(options, visible_points=points, fusion="mean",
-                                                        first_pass=carried),
-                         lambda st, d, t: progress(st if st in ("extract", "write") else f"pass2_{st}", d, t),
-                         log, cancel)
-    rep = second.report
-    second_secs = rep["seconds"]
-    rep["visibility_pass"].update({"first_pass_nv": first_nv, "first_pass_points": int(len(points)),
-                                   "first_pass_seconds": first_secs["total"],
-                                   "second_pass_seconds": second_secs["total"],
-                                   "first_pass_stages": dict(first_secs)})
-    # The stages' seconds are the two runs' sums, so that the breakdown covers the whole job.
-    rep["seconds"] = {k: round(first_secs.get(k, 0.0) + second_secs.get(k, 0.0), 3)
-                      for k in dict.fromkeys([*first_secs, *second_secs])}
-    return second
-
-
-def _spool_folder(job: Job, options: RunOptions) -> str | None:
-    """Where the candidate spool goes: RunOptions.spool_dir, else the folder of the job's
+def _spool_folder(job: Job) -> str | None:
+    """Where the candidate spool goes: RunConfig.spool_dir, else the folder of the job's
     cache (the disk the user chose for the outputs), else the system's temporary folder."""
-    if options.spool_dir:
-        return options.spool_dir
+    if job.config.spool_dir:
+        return job.config.spool_dir
     try:
         folder = os.path.dirname(os.path.abspath(job.output_path("cache")))
     except (KeyError, TypeError):

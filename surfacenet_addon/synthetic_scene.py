@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from .camera import Camera
-from .job import Job, Params
+from .job import Job, Params, RunConfig
 
 #: Seeds at or above this are never drawn by training (see training/config.py).
 HELD_OUT_SEED_BASE = 900_000
@@ -81,7 +81,7 @@ def write_scene(out_dir: str, seed: int = HELD_OUT_SEED_BASE + 1, n_views: int =
         cams.append(Camera(name, K[v], R[v], t[v], rig.width, rig.height, rel))
     ref = reference_points(renders.depth.numpy(), K, R, t, bbox)
     np.save(os.path.join(out_dir, "reference.npy"), ref.astype(np.float32))
-    job = Job(cameras=cams, bbox=bbox, voxel_size=voxel_size, params=Params(nv=3), base_dir=out_dir)
+    job = Job(cameras=cams, bbox=bbox, voxel_size=voxel_size, config=RunConfig(params=Params(nv=3)), base_dir=out_dir)
     job.save(os.path.join(out_dir, "job.json"))
     return job
 

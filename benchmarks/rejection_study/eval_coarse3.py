@@ -1,6 +1,6 @@
 import sys, os, copy, numpy as np, torch, time
 from surfacenet_addon.job import load_job, Params
-from surfacenet_addon.pipeline import plan_cubes, reconstruct, RunOptions
+from surfacenet_addon.pipeline import plan_cubes, reconstruct
 from surfacenet_addon.view_pairs import PairRule
 from surfacenet_addon.volume import cube_margin as _m
 from surfacenet_addon.surface_extraction import Extractor
@@ -11,7 +11,7 @@ from surfacenet_addon.volume import cube_margin, scaled_box
 
 def coarse_job(job, factor, nv):
     """The same job at factor x the voxel size with nv pairs (a copy)."""
-    j = copy.copy(job); j.params = copy.copy(job.params)
+    j = job.with_config()  # its own RunConfig and Params
     j.voxel_size = job.voxel_size * factor; j.params.nv = min(nv, job.params.nv)
     return j
 
@@ -44,7 +44,7 @@ for sc in sys.argv[1].split(","):
         cache = load_cache(path)
     else:
         t0 = time.time()
-        rec = reconstruct(cj, RunOptions(pairs="geometric", fusion="mean", rejection=False, threads=int(os.environ.get("T", "1"))))
+        rec = reconstruct(cj.with_config(pairs="geometric", fusion="mean", rejection=False, threads=int(os.environ.get("T", "1"))))
         print("coarse run", round(time.time() - t0, 1), "s", rec.report["seconds"], flush=True)
         save_cache(rec.cache, path); cache = rec.cache
     ex = Extractor(cache)

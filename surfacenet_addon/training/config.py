@@ -18,6 +18,7 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 
 from .samples import SampleConfig
+from ..run_config import Params
 
 
 @dataclass
@@ -67,8 +68,8 @@ class TrainConfig:
     """Minutes between checkpoints (also written after every validation)."""
     log_every: int = 10
     """Steps between progress lines."""
-    tau: float = 0.7
-    """Probability threshold of the validation metrics."""
+    tau: float = Params.tau
+    """Probability threshold of the validation metrics (the reconstruction's default τ)."""
     blender_data: str = ""
     """Folder of Blender/Cycles training scenes (datagen/render_dataset.py); "" = none."""
     blender_mix: float = 0.0

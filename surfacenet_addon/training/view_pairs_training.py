@@ -58,6 +58,7 @@ from ..view_pairs import PairRule
 from .samples import Cube, RenderedScene, SampleConfig, _local_grid, augmented_views, cube_inputs, in_image, make_scene, visibility
 from .renderer import Renders
 from .scene_generator import distance_estimate, random_rig, random_scene
+from ..run_config import Params
 
 VIEW_PAIR_SEED = 5_000_000
 HELD_OUT_SEED = 960_000
@@ -548,7 +549,7 @@ def _dilate(v):
     return F.max_pool3d(v.float()[:, None], 3, 1, 1)[:, 0] > 0
 
 
-def fused_f(data, weights_fn, nv: int, tau: float = 0.7) -> float:
+def fused_f(data, weights_fn, nv: int, tau: float = Params.tau) -> float:
     """Per-voxel F (1-voxel tolerance, over the loss mask's surface voxels) of the fusion of
     nv pairs per cube, chosen and weighted by weights_fn(sample) → (K,) weights (0 = unused)."""
     c = torch.zeros(4, dtype=torch.float64)

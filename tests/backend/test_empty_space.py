@@ -6,7 +6,7 @@ import pytest
 
 from surfacenet_addon.empty_space import CoarsePass, cubes_near_points, occupied_points
 from surfacenet_addon.job import job_from_json
-from surfacenet_addon.pipeline import RunOptions, reconstruct
+from surfacenet_addon.pipeline import reconstruct
 from surfacenet_addon.volume import make_grid, tile_cubes
 
 from e2e_fixtures import tiny_scene
@@ -52,9 +52,9 @@ def test_a_coarse_pass_skips_empty_cubes_and_keeps_the_surface(tmp_path):
     rest finds the full run's surface points."""
     job = tiny_scene(tmp_path, voxel_size=0.06)
     job.bbox = np.asarray(job.bbox, float) + [0, 0, 0, 2.0, 0, 0.6]
-    full = reconstruct(job, RunOptions(threads=1))
+    full = reconstruct(job.with_config(threads=1))
     job.skip_empty = True
-    fast = reconstruct(job, RunOptions(threads=1, coarse=CoarsePass(pad=5.0)))
+    fast = reconstruct(job.with_config(threads=1, coarse=CoarsePass(pad=5.0)))
     cp = fast.report["coarse_pass"]
     skipped = fast.report["cubes_empty_coarse"]
     assert skipped > 0 and fast.report["cubes_processed"] + skipped == full.report["cubes_processed"]
@@ -70,7 +70,7 @@ def test_a_coarse_pass_skips_empty_cubes_and_keeps_the_surface(tmp_path):
 
 def test_occupied_points_take_the_core_voxels_above_the_threshold(tmp_path):
     job = tiny_scene(tmp_path)
-    cache = reconstruct(job, RunOptions(threads=1)).cache
+    cache = reconstruct(job.with_config(threads=1)).cache
     low = occupied_points(cache, 3, 0.5)
     high = occupied_points(cache, 3, 0.9)
     assert len(high) < len(low) <= int(cache.voxel_core.sum())

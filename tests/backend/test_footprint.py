@@ -8,7 +8,7 @@ from e2e_fixtures import tiny_scene, untrained_weights
 from surfacenet_addon.camera import Camera, pixel_ids, project
 from surfacenet_addon.footprint import (TRAINED_FOOTPRINT_MAX, match_footprints, scaled_camera, shrink_factor,
                                         shrink_image, voxel_footprint)
-from surfacenet_addon.pipeline import RunOptions, reconstruct
+from surfacenet_addon.pipeline import reconstruct
 
 
 def _camera(f=100.0, W=160, H=120):
@@ -57,15 +57,15 @@ def test_match_footprints_summarises_what_it_changed():
 
 def test_a_coarse_voxel_runs_on_shrunk_photos(tmp_path):
     job = tiny_scene(tmp_path, size=(192, 144))  # twice the usual resolution: voxels span ~5.9 px
-    job = dataclasses.replace(job, weights=untrained_weights(tmp_path))
-    rec = reconstruct(job, RunOptions(threads=1))
+    job = job.with_config(weights=untrained_weights(tmp_path))
+    rec = reconstruct(job.with_config(threads=1))
     fp = rec.report["footprint"]
     assert fp["views_shrunk"] == len(job.cameras) and fp["shrink_factors"] == [2]
     assert fp["footprint_px_median"] > TRAINED_FOOTPRINT_MAX >= fp["footprint_px_median_used"]
     # the candidates' rays are pixels of the shrunk photos
     W, H = round(job.cameras[0].width / 2), round(job.cameras[0].height / 2)
     assert rec.cache.voxel_rays.max() < W * H
-    full = reconstruct(job, RunOptions(threads=1, match_footprint=False))
+    full = reconstruct(job.with_config(threads=1, match_footprint=False))
     assert full.report["footprint"]["views_shrunk"] == 0
     assert full.report["footprint"]["footprint_px_median_used"] == fp["footprint_px_median"]
     assert full.cache.voxel_rays.max() >= W * H

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from e2e_fixtures import tiny_scene, untrained_weights
-from surfacenet_addon import pipeline
+from surfacenet_addon import cube_plan, memory_budget, pipeline
 from surfacenet_addon.candidate_spool import COLUMNS, CandidateSpool, row_bytes
 from surfacenet_addon.errors import Cancelled, ResourceError
-from surfacenet_addon.pipeline import RunOptions, reconstruct
+from surfacenet_addon.pipeline import reconstruct
 
 
 def _rows(m, P, seed):
@@ -121,11 +121,11 @@ class _MemorySpool:
 @pytest.mark.parametrize("batch", [1, 3])
 def test_spooled_run_equals_the_in_memory_run(scene, tmp_path, monkeypatch, batch):
     root, job = scene
-    opts = RunOptions(cubes_per_batch=batch, threads=1, spool_dir=str(tmp_path))
-    spooled = reconstruct(job, opts)
+    job = job.with_config(cubes_per_batch=batch, threads=1, spool_dir=str(tmp_path))
+    spooled = reconstruct(job)
     assert spooled.report["candidate_voxels"] > 0, "the test needs candidates"
     monkeypatch.setattr(pipeline, "CandidateSpool", _MemorySpool)
-    in_memory = reconstruct(job, opts)
+    in_memory = reconstruct(job)
     for f in dataclasses.fields(spooled.cache):
         a, b = np.asarray(getattr(spooled.cache, f.name)), np.asarray(getattr(in_memory.cache, f.name))
         assert a.dtype == b.dtype and np.array_equal(a, b), f.name
@@ -143,7 +143,7 @@ def test_spool_lives_during_the_run_and_goes_after_success(scene, tmp_path):
         if stage == "network" and done:
             seen.append(len(_spool_fds(tmp_path)))
 
-    rec = reconstruct(job, RunOptions(cubes_per_batch=1, threads=1, spool_dir=str(tmp_path)), progress=progress)
+    rec = reconstruct(job.with_config(cubes_per_batch=1, threads=1, spool_dir=str(tmp_path)), progress=progress)
     assert seen and all(n == len(COLUMNS) for n in seen), seen
     assert _spool_fds(tmp_path) == [] and os.listdir(tmp_path) == []
     mem = rec.report["memory_bytes"]
@@ -161,7 +161,7 @@ def test_spool_goes_on_cancel(scene, tmp_path):
             state["batches"] += 1
 
     with pytest.raises(Cancelled):
-        reconstruct(job, RunOptions(cubes_per_batch=1, threads=1, spool_dir=str(tmp_path)), progress=progress,
+        reconstruct(job.with_config(cubes_per_batch=1, threads=1, spool_dir=str(tmp_path)), progress=progress,
                     cancel=lambda: state["batches"] >= 1)
     assert state["batches"] == 1
     assert _spool_fds(tmp_path) == [] and os.listdir(tmp_path) == []
@@ -181,36 +181,36 @@ def test_spool_goes_on_an_error_in_a_batch(scene, tmp_path, monkeypatch):
 
     monkeypatch.setattr(pipeline, "process_batch", failing)
     with pytest.raises(RuntimeError, match="batch failed"):
-        reconstruct(job, RunOptions(cubes_per_batch=1, threads=1, spool_dir=str(tmp_path)))
+        reconstruct(job.with_config(cubes_per_batch=1, threads=1, spool_dir=str(tmp_path)))
     assert _spool_fds(tmp_path) == [] and os.listdir(tmp_path) == []
 
 
 def test_spool_defaults_to_the_cache_folder(scene, tmp_path):
     root, job = scene
     job = dataclasses.replace(job, outputs={**job.outputs, "cache": str(tmp_path / "out" / "r.npz")})
-    assert pipeline._spool_folder(job, RunOptions()) is None  # not there yet: the system's temporary folder
+    assert pipeline._spool_folder(job) is None  # not there yet: the system's temporary folder
     (tmp_path / "out").mkdir()
-    assert pipeline._spool_folder(job, RunOptions()) == str(tmp_path / "out")
-    assert pipeline._spool_folder(job, RunOptions(spool_dir="/x")) == "/x"
+    assert pipeline._spool_folder(job) == str(tmp_path / "out")
+    assert pipeline._spool_folder(job.with_config(spool_dir="/x")) == "/x"
 
 
 @needs_proc
 def test_budget_checks_up_front_and_while_the_candidates_come(scene, tmp_path):
     root, job = scene
     opts = dict(cubes_per_batch=1, threads=1, spool_dir=str(tmp_path))
-    mem = reconstruct(job, RunOptions(**opts)).report["memory_bytes"]
+    mem = reconstruct(job.with_config(**opts)).report["memory_bytes"]
     fixed, peak = mem["fixed"], mem["candidates_peak"]
     assert peak > 0
 
     # Up front: less than what every run needs, whatever the surface.
     with pytest.raises(ResourceError, match="before any surface") as e:
-        reconstruct(job, RunOptions(memory_budget=fixed - 1, **opts))
+        reconstruct(job.with_config(memory_budget=fixed - 1, **opts))
     assert "larger voxel size" in str(e.value) and "GB" in str(e.value)
 
     # Running: enough to start, not for the candidates of every cube. It stops early.
     stages = []
     with pytest.raises(ResourceError, match="surface is larger than memory allows") as e:
-        reconstruct(job, RunOptions(memory_budget=fixed + peak / 2, **opts),
+        reconstruct(job.with_config(memory_budget=fixed + peak / 2, **opts),
                     progress=lambda stage, done, total: stages.append((stage, done, total)))
     msg = str(e.value)
     assert "candidate voxels" in msg and "larger voxel size" in msg and "smaller box" in msg
@@ -219,7 +219,7 @@ def test_budget_checks_up_front_and_while_the_candidates_come(scene, tmp_path):
     assert _spool_fds(tmp_path) == [] and os.listdir(tmp_path) == []
 
     # Exactly enough: it runs to the end.
-    rec = reconstruct(job, RunOptions(memory_budget=fixed + peak, **opts))
+    rec = reconstruct(job.with_config(memory_budget=fixed + peak, **opts))
     assert rec.report["memory_bytes"]["candidates_peak"] == peak
 
 
@@ -228,18 +228,18 @@ def test_a_large_empty_volume_is_not_refused_up_front():
     worst-case surface they might hold (the old estimate: 0.57 MB per cube at N_v = 5, so
     that a 10 GB budget refused any box of more than ~15,000 cubes seen by a pair)."""
     img = 50 * 1600 * 1200 * 3 * 4
-    per_cube = (pipeline.estimate_memory(100_000, 32, 5, img) - pipeline.estimate_memory(0, 32, 5, img)) / 100_000
+    per_cube = (memory_budget.estimate_memory(100_000, 32, 5, img) - memory_budget.estimate_memory(0, 32, 5, img)) / 100_000
     assert per_cube < 1000
-    assert pipeline.estimate_memory(100_000, 32, 5, img) < 2e9 + img
+    assert memory_budget.estimate_memory(100_000, 32, 5, img) < 2e9 + img
 
 
 def test_plan_cubes_gives_the_same_plan_in_any_chunks(scene, monkeypatch):
     root, job = scene
     from surfacenet_addon.view_pairs import PairRule
 
-    whole = pipeline.plan_cubes(job, PairRule())
-    monkeypatch.setattr(pipeline, "PLAN_CHUNK", 3)
-    chunked = pipeline.plan_cubes(job, PairRule())
+    whole = cube_plan.plan_cubes(job, PairRule())
+    monkeypatch.setattr(cube_plan, "PLAN_CHUNK", 3)
+    chunked = cube_plan.plan_cubes(job, PairRule())
     assert whole[4] == chunked[4] and whole[4]["cubes_in_volume"] > 3
     for a, b in zip(whole[1:4], chunked[1:4]):
         assert a.dtype == b.dtype and np.array_equal(a, b)

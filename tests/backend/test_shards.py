@@ -7,7 +7,7 @@ import pytest
 from e2e_fixtures import tiny_scene, untrained_weights
 from surfacenet_addon import cli
 from surfacenet_addon.errors import InputError
-from surfacenet_addon.pipeline import RunOptions, reconstruct
+from surfacenet_addon.pipeline import reconstruct
 from surfacenet_addon.ply import read_ply
 from surfacenet_addon.result_cache import load_cache, save_cache
 from surfacenet_addon.shards import merge_caches
@@ -19,8 +19,8 @@ def test_three_shards_merge_to_the_single_run(tmp_path):
     job.params.tau, job.params.gamma = 0.5, 0.5
     assert job.visibility_pass is False  # shards run one pass (the CLI turns the pass off)
     opts = dict(cubes_per_batch=1, threads=2)
-    single = reconstruct(job, RunOptions(**opts))
-    parts = [reconstruct(job, RunOptions(shard=(i, 3), **opts)) for i in range(3)]
+    single = reconstruct(job.with_config(**opts))
+    parts = [reconstruct(job.with_config(shard=(i, 3), **opts)) for i in range(3)]
     assert sum(p.report["cubes_processed"] for p in parts) == single.report["cubes_processed"]
     assert sum(p.cache.n_voxels for p in parts) == single.cache.n_voxels
     assert all(p.report["cubes_processed"] > 0 for p in parts), "the test needs three non-empty shards"
@@ -53,8 +53,8 @@ def test_batches_spread_over_two_devices_give_the_single_run(tmp_path):
     with two CPU 'devices': the result must not depend on how batches were spread."""
     job = tiny_scene(tmp_path, n_views=6, voxel_size=0.05)
     job.weights = untrained_weights(tmp_path)
-    single = reconstruct(job, RunOptions(cubes_per_batch=1, threads=2))
-    double = reconstruct(job, RunOptions(cubes_per_batch=1, threads=2, devices=["cpu", "cpu"]))
+    single = reconstruct(job.with_config(cubes_per_batch=1, threads=2))
+    double = reconstruct(job.with_config(cubes_per_batch=1, threads=2, devices=["cpu", "cpu"]))
     assert double.report["devices"] == ["cpu", "cpu"]
     for f in dataclasses.fields(single.cache):
         assert np.array_equal(np.asarray(getattr(double.cache, f.name)), np.asarray(getattr(single.cache, f.name))), f.name

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from surfacenet_addon.camera import Camera
-from surfacenet_addon.pipeline import RunOptions, reconstruct, reconstruct_two_pass
+from surfacenet_addon.pipeline import reconstruct, reconstruct_two_pass
 from surfacenet_addon.training.scene_generator import look_at
 from surfacenet_addon.visibility import cube_members, splat_depth, visibility_pairs, visible_fractions
 from surfacenet_addon.volume import make_grid
@@ -103,7 +103,7 @@ def test_two_pass_run_repairs_the_cubes_with_first_pass_points(tmp_path, monkeyp
     plan = pipeline.plan_job_pairs
     monkeypatch.setattr(pipeline, "plan_job_pairs", lambda *a, **k: calls.append(1) or plan(*a, **k))
     job = tiny_scene(tmp_path)  # the shipped weights find a surface in it
-    rec = reconstruct_two_pass(job, RunOptions(threads=1))
+    rec = reconstruct_two_pass(job.with_config(threads=1))
     vp = rec.report["visibility_pass"]
     assert vp["first_pass_points"] > 100 and vp["cubes_repaired"] > 0
     assert len(calls) == 1  # the second run takes the first's learned pairs instead of planning again
@@ -119,8 +119,8 @@ def test_cubes_the_second_pass_leaves_alone_keep_the_first_runs_candidates(tmp_p
     from surfacenet_addon.pipeline import reconstruct
 
     job = tiny_scene(tmp_path)
-    one = reconstruct(job, RunOptions(threads=1)).cache
-    two_rec = reconstruct_two_pass(job, RunOptions(threads=1))
+    one = reconstruct(job.with_config(threads=1)).cache
+    two_rec = reconstruct_two_pass(job.with_config(threads=1))
     two, vp = two_rec.cache, two_rec.report["visibility_pass"]
     assert np.array_equal(one.cube_origins, two.cube_origins)
     # repaired cubes are fused by the plain mean, the others keep the learned weights
@@ -141,10 +141,10 @@ def test_rows_stay_in_cube_order_when_a_batch_skips_reused_cubes(tmp_path):
     """First-pass points in every other cube: the second run's batch holds cubes 0 and 2, the
     reused 1 and 3 lie between and after them, and their rows must still come in cube order
     (the extraction's cache-sized blocks need it: thinning._cube_blocks)."""
-    from surfacenet_addon.pipeline import FirstPass, reconstruct
+    from surfacenet_addon.pipeline import FirstPass, PassInputs, reconstruct, run_once
 
     job = tiny_scene(tmp_path)
-    first = reconstruct(job, RunOptions(threads=1))
+    first = reconstruct(job.with_config(threads=1))
     c = first.cache
     assert c.n_cubes == 4
     grid, s = first.plan.cubes[0], job.cube_size
@@ -153,8 +153,8 @@ def test_rows_stay_in_cube_order_when_a_batch_skips_reused_cubes(tmp_path):
     g = np.linspace(-3, 3, 15) * c.voxel_size
     patch = np.stack([*(a.ravel() for a in np.meshgrid(g, g)), np.zeros(g.size**2)], 1)
     pts = np.concatenate([c.origin + (a + b - 1) / 2 * c.voxel_size + patch for a, b in zip(lo, hi)])
-    second = reconstruct(job, RunOptions(threads=1, cubes_per_batch=4, visible_points=pts, fusion="mean",
-                                         first_pass=FirstPass(cache=c, plan=first.plan)))
+    second = run_once(job.with_config(threads=1, cubes_per_batch=4, fusion="mean"),
+                      PassInputs(visible_points=pts, first_pass=FirstPass(cache=c, plan=first.plan)))
     vp = second.report["visibility_pass"]
     assert (vp["cubes_repaired"], vp["cubes_reused"]) == (2, 2)
     cubes = second.cache.voxel_cube
@@ -165,12 +165,12 @@ def test_a_first_run_of_fewer_pairs_is_kept_only_where_it_found_nothing(tmp_path
     """first_pass_nv = 1: the cubes without first-run points keep its one pair (the other
     slots empty), a cube with a few points runs again with N_v learned pairs, the cubes with
     enough points take the visible views' pairs."""
-    from surfacenet_addon.pipeline import FirstPass
+    from surfacenet_addon.pipeline import FirstPass, PassInputs, run_once
 
     job = tiny_scene(tmp_path)
     nv = job.params.nv
-    assert reconstruct_two_pass(job, RunOptions(threads=1, first_pass_nv=1)).report["visibility_pass"]["first_pass_nv"] == 1
-    first = reconstruct(job, RunOptions(threads=1, pair_slots=1))
+    assert reconstruct_two_pass(job.with_config(threads=1, first_pass_nv=1)).report["visibility_pass"]["first_pass_nv"] == 1
+    first = run_once(job.with_config(threads=1), PassInputs(pair_slots=1))
     c1 = first.cache
     assert c1.n_pairs == 1 and c1.n_cubes == 4
     grid, s = first.plan.cubes[0], job.cube_size
@@ -182,8 +182,8 @@ def test_a_first_run_of_fewer_pairs_is_kept_only_where_it_found_nothing(tmp_path
     # cubes overlap by 6 voxels), cube 1 none
     corner = c1.origin + np.array([30.5, 30.5, (lo[3, 2] + hi[3, 2] - 1) / 2]) * c1.voxel_size
     pts = np.concatenate([mid[0] + patch, mid[2] + patch, corner + 0.2 * patch[:5]])
-    rec = reconstruct(job, RunOptions(threads=1, visible_points=pts, fusion="mean",
-                                      first_pass=FirstPass(cache=c1, plan=first.plan)))
+    rec = run_once(job.with_config(threads=1, fusion="mean"),
+                   PassInputs(visible_points=pts, first_pass=FirstPass(cache=c1, plan=first.plan)))
     vp, c = rec.report["visibility_pass"], rec.cache
     assert (vp["cubes_repaired"], vp["cubes_reused"]) == (2, 1) and c.n_pairs == nv
     slots = (c.cube_pair_weights > 0).sum(1)
@@ -211,7 +211,7 @@ def test_the_job_file_carries_the_visibility_pass(tmp_path):
 def test_two_pass_stages_have_names_of_their_own(tmp_path):
     job = tiny_scene(tmp_path)
     stages = []
-    reconstruct_two_pass(job, RunOptions(threads=1), progress=lambda st, d, t: stages.append(st))
+    reconstruct_two_pass(job.with_config(threads=1), progress=lambda st, d, t: stages.append(st))
     seen = list(dict.fromkeys(stages))  # in order of first appearance
     assert "pass1_network" in seen and "pass2_network" in seen and "network" not in seen
     assert seen.index("pass1_network") < seen.index("pass1_extract") < seen.index("pass2_load") < seen.index("pass2_network")
@@ -221,6 +221,6 @@ def test_two_pass_stages_have_names_of_their_own(tmp_path):
 def test_two_pass_with_a_network_that_finds_nothing_repairs_nothing(tmp_path):
     job = tiny_scene(tmp_path)
     job.weights = untrained_weights(tmp_path)
-    rec = reconstruct_two_pass(job, RunOptions(threads=1))
+    rec = reconstruct_two_pass(job.with_config(threads=1))
     vp = rec.report["visibility_pass"]
     assert vp["cubes_repaired"] == 0 and vp["first_pass_points"] == 0

@@ -182,11 +182,11 @@ def test_corrupt_weights(scene_dir, tmp_path):
 def test_memory_estimate_refuses_before_starting(scene_dir, tmp_path):
     from surfacenet_addon.errors import ResourceError
     from surfacenet_addon.job import load_job
-    from surfacenet_addon.pipeline import RunOptions, reconstruct
+    from surfacenet_addon.pipeline import reconstruct
 
     job = load_job(make_job(scene_dir, tmp_path))
     with pytest.raises(ResourceError, match="GB"):
-        reconstruct(job, RunOptions(memory_budget=1e6))
+        reconstruct(job.with_config(memory_budget=1e6))
 
 
 def test_backend_without_torch(scene_dir, tmp_path):
