@@ -39,7 +39,20 @@ def script_args(argv: list[str]) -> list[str]:
     return []  # `blender --python batch_reconstruct.py` with no options of ours
 
 
+def _run_config():
+    """surfacenet_addon.run_config (standard library only) from this folder: the options'
+    help texts are the run configuration's, written once there."""
+    if HERE not in sys.path:
+        sys.path.append(HERE)
+    return importlib.import_module("surfacenet_addon.run_config")
+
+
 def parse_args(args: list[str]) -> argparse.Namespace:
+    rc = _run_config()
+
+    def scene_help(name: str) -> str:
+        return f"{rc.help_of(name).replace('%', '%%')} (default: the scene's setting)"
+
     p = argparse.ArgumentParser(
         prog="batch_reconstruct.py",
         description="Reconstruct a Blender scene's Volume with SurfaceNet from its cameras' photos.",
@@ -49,19 +62,21 @@ def parse_args(args: list[str]) -> argparse.Namespace:
     p.add_argument("--volume", default=None, help="name of the volume object (default: the panel's choice, else 'Volume')")
     p.add_argument("--common-view", action="store_true", help="reconstruct the region every camera sees (no volume object)")
     p.add_argument("--voxel-size", type=float, help="voxel edge in scene units (default: the scene's setting)")
-    p.add_argument("--cube-size", type=int, choices=(32, 64), help="cube edge in voxels")
-    p.add_argument("--tau", type=float, help="probability threshold τ")
-    p.add_argument("--gamma", type=float, help="ray-pooling vote ratio γ in [0, 1]")
-    p.add_argument("--beta", type=float, help="adaptive threshold β (implies --adaptive)")
-    p.add_argument("--adaptive", action="store_true", help="use the adaptive threshold (β = 6 unless --beta)")
-    p.add_argument("--nv", type=int, help="view pairs fused per cube (N_v)")
+    p.add_argument("--cube-size", type=int, choices=rc.argparse_kwargs("cube_size")["choices"],
+                   help=scene_help("cube_size"))
+    p.add_argument("--tau", type=float, help=scene_help("tau"))
+    p.add_argument("--gamma", type=float, help=scene_help("gamma"))
+    p.add_argument("--beta", type=float, help=scene_help("beta"))
+    p.add_argument("--adaptive", action="store_true",
+                   help=f"use the adaptive threshold (β = {rc.ADAPTIVE_BETA:g} unless --beta)")
+    p.add_argument("--nv", type=int, help=scene_help("nv"))
     p.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=None,
                    help="points at sub-voxel positions or voxel centres (default: the panel's Sub-voxel Points, on)")
     p.add_argument("--selected-only", action="store_true", help="only the cameras selected in the file")
     p.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, default=None,
                    help="run twice, the second run's view pairs from the views that see the first run's points "
                         "(default: the panel's Visibility Pass, on in a new scene)")
-    p.add_argument("--up", choices=("auto", "+x", "-x", "+y", "-y", "+z", "-z"),
+    p.add_argument("--up", choices=rc.argparse_kwargs("up")["choices"],
                    help="the scene's up for the network (default: the panel's Scene Up, auto: from the cameras)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="where the network runs")
     p.add_argument("--weights", help="a SurfaceNet weights file (default: the shipped weights)")
@@ -122,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     rc = addon.operators.reconstruct
     prefs = addon.operators.preferences
     errors = addon.surfacenet_addon.errors
-    Params = addon.surfacenet_addon.job.Params
+    run_config = addon.surfacenet_addon.run_config
 
     scene = bpy.data.scenes.get(args.scene) if args.scene else bpy.context.scene
     if scene is None:
@@ -134,15 +149,16 @@ def run(args: argparse.Namespace) -> int:
         opts.use_frusta = True
     if args.voxel_size is not None:
         opts.voxel_size = args.voxel_size
+    cfg_run = opts.config
     if args.cube_size is not None:
-        opts.cube_size = args.cube_size
-    p = opts.params
+        cfg_run.cube_size = args.cube_size
+    p = cfg_run.params
     beta = p.beta
     if args.beta is not None:
         beta = args.beta
     elif args.adaptive:
-        beta = beta if beta is not None else 6.0
-    opts.params = Params(
+        beta = beta if beta is not None else run_config.ADAPTIVE_BETA
+    cfg_run.params = run_config.Params(
         tau=p.tau if args.tau is None else args.tau,
         gamma=p.gamma if args.gamma is None else args.gamma,
         beta=beta,
@@ -150,8 +166,9 @@ def run(args: argparse.Namespace) -> int:
         subvoxel=p.subvoxel if args.subvoxel is None else args.subvoxel,
     )
     opts.selected_only = opts.selected_only or args.selected_only
-    opts.visibility_pass = opts.visibility_pass if args.visibility_pass is None else args.visibility_pass
-    opts.up = args.up or opts.up
+    if args.visibility_pass is not None:
+        cfg_run.visibility_pass = args.visibility_pass
+    cfg_run.up = args.up or cfg_run.up
     opts.replace = opts.replace or args.replace
 
     cfg = prefs.backend_config(bpy.context)
@@ -227,8 +244,9 @@ def check_outputs(addon, scene, opts, cfg, selected, args) -> dict:
     if not args.quiet:
         est = importlib.import_module(addon.__name__ + ".surfacenet_addon.run_estimate")
         pixels = sum(c.width * c.height for c in cams)
-        sys.stderr.write("batch_reconstruct: " + est.describe(bbox, opts.voxel_size, opts.cube_size, opts.params.nv,
-                                                               None, opts.visibility_pass, cfg.device, "auto",
+        sys.stderr.write("batch_reconstruct: " + est.describe(bbox, opts.voxel_size, opts.config.cube_size,
+                                                               opts.config.params.nv, None, opts.config.visibility_pass,
+                                                               cfg.device, "auto",
                                                                pixels) + "\n")
     return outs
 

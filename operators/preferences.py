@@ -30,7 +30,8 @@ BUILDS = [("cpu", "CPU", "PyTorch's CPU build (about 200 MB to download)"),
 
 @dataclass
 class BackendConfig:
-    """Where and how the worker runs; from the preferences or batch mode's options."""
+    """Where the worker runs; from the preferences or batch mode's options. Its device and
+    weights become the run's RunConfig's (reconstruct.prepare_job)."""
 
     python: str
     """The backend interpreter (a Python with torch, numpy, cv2)."""

@@ -7,20 +7,23 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, Po
 
 from ..surfacenet_addon.job import UP_CHOICES
 from . import live, result_object
+from ..surfacenet_addon.run_config import ADAPTIVE_BETA, Params, RunConfig
 
-_TAU = dict(name="τ", description="Probability threshold: voxels above it become points", default=0.7,
+# The defaults are the run configuration's (run_config.py), written once there.
+
+_TAU = dict(name="τ", description="Probability threshold: voxels above it become points", default=Params.tau,
             min=0.01, max=0.99, soft_min=0.3, soft_max=0.95)
 _GAMMA = dict(name="γ", description="Ray pooling: share of the views that must vote for a voxel (0 keeps all)",
-              default=0.8, min=0.0, max=1.0, subtype="FACTOR")
+              default=Params.gamma, min=0.0, max=1.0, subtype="FACTOR")
 _BETA = dict(name="β", description="Adaptive threshold trade-off between completeness and thinness",
-             default=6.0, min=0.0, soft_max=20.0)
+             default=ADAPTIVE_BETA, min=0.0, soft_max=20.0)
 _ADAPTIVE = dict(name="Adaptive", description="Choose the threshold per cube (β) instead of a constant τ",
-                 default=False)
-_NV = dict(name="N_v", description="View pairs fused per cube", default=5, min=1, soft_max=10)
+                 default=Params.beta is not None)
+_NV = dict(name="N_v", description="View pairs fused per cube", default=Params.nv, min=1, soft_max=10)
 _SUBVOXEL = dict(name="Sub-voxel Points",
                  description="Move each point to the probability-weighted centre of its 3×3×3 neighbourhood "
                              "(off: points at voxel centres, as in the paper)",
-                 default=True)
+                 default=Params.subvoxel)
 
 
 def _volume_poll(self, obj):
@@ -52,7 +55,7 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
         name="Cube Size", description="Edge of the cubes the network sees, in voxels",
         items=[("32", "32", "32³ voxels per cube (faster, less context)"),
                ("64", "64", "64³ voxels per cube (8× the work per cube)")],
-        default="32",
+        default=str(RunConfig.cube_size),
     )
     use_selected_cameras: BoolProperty(
         name="Selected Cameras Only", description="Use only the selected cameras instead of every camera",
@@ -62,7 +65,7 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
         name="Visibility Pass",
         description="Run twice: the second run uses, for each cube, the views that see the first run's points "
                     "(much more complete, 1.4–1.7× the time; off for a quick look)",
-        default=True,
+        default=RunConfig.visibility_pass,
     )
     scene_up: EnumProperty(
         name="Scene Up",
@@ -70,7 +73,7 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
                     "as its own up",
         items=[("auto", "Auto", "From the cameras' up directions (Z for upright photos of a Blender scene)")]
               + [(a, a.upper(), "") for a in UP_CHOICES],
-        default="auto",
+        default=RunConfig.up,
     )
     replace_previous: BoolProperty(
         name="Replace Previous", description="Delete earlier SurfaceNet results when a new one is made",

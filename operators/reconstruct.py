@@ -23,19 +23,23 @@ from dataclasses import dataclass, field
 import bpy
 
 from ..surfacenet_addon.errors import Cancelled, InputError, ResourceError, SurfaceNetError
-from ..surfacenet_addon.job import Job, Params
+from ..surfacenet_addon.job import Job
 from . import estimate as est
 from . import live, result_object, scene_reader, worker_run
 from .preferences import BackendConfig, backend_config
+from ..surfacenet_addon.run_config import RunConfig
 
 
 @dataclass
-class RunOptions:
-    """What one reconstruction uses; from the scene's settings, or batch mode's options."""
+class SceneRun:
+    """What one Reconstruct reads from the scene (the volume, the cameras, the result's
+    display) and the RunConfig the worker runs with; from the scene's settings, or batch
+    mode's options."""
 
     voxel_size: float
-    cube_size: int = 32
-    params: Params = field(default_factory=Params)
+    config: RunConfig = field(default_factory=RunConfig)
+    """The run's settings (run_config.py): τ, γ, β, N_v, cube size, visibility pass, up...;
+    prepare_job adds the preferences' device and weights."""
     volume: object = None
     """The volume object (None: the scene's object named volume_name)."""
     volume_name: str = scene_reader.DEFAULT_VOLUME_NAME
@@ -45,19 +49,16 @@ class RunOptions:
     replace: bool = False
     radius: float = 0.0
     """Displayed point radius (0: half the voxel size)."""
-    visibility_pass: bool = True
-    """Run twice (pipeline.reconstruct_two_pass)."""
-    up: str = "auto"
-    """The scene's up for the network (Job.up)."""
 
 
-def options_from_scene(scene) -> RunOptions:
+def options_from_scene(scene) -> SceneRun:
     s = scene.surfacenet
-    return RunOptions(
-        voxel_size=float(s.voxel_size), cube_size=int(s.cube_size), params=live.params_of(s),
+    config = RunConfig(params=live.params_of(s), cube_size=int(s.cube_size), visibility_pass=bool(s.visibility_pass),
+                       up=str(s.scene_up))
+    return SceneRun(
+        voxel_size=float(s.voxel_size), config=config,
         volume=s.volume_object, use_frusta=s.volume_mode == "FRUSTA", selected_only=bool(s.use_selected_cameras),
-        replace=bool(s.replace_previous), radius=float(s.point_radius), visibility_pass=bool(s.visibility_pass),
-        up=str(s.scene_up),
+        replace=bool(s.replace_previous), radius=float(s.point_radius),
     )
 
 
@@ -69,7 +70,7 @@ class PreparedRun:
     job_dir: str
     run_name: str
     scene_name: str
-    options: RunOptions
+    options: SceneRun
     warnings: list = field(default_factory=list)
 
 
@@ -92,17 +93,17 @@ def run_name_for(scene) -> str:
     return result_object.unique_object_name(f"SurfaceNet_{time.strftime('%H%M%S')}")
 
 
-def check_scene(scene, options: RunOptions, selected=None):
+def check_scene(scene, options: SceneRun, selected=None):
     """All checks on the scene, writing nothing.
 
     Returns (cameras, bbox, volume name, estimate, names of the cameras that miss the volume).
     """
     if not options.voxel_size > 0:
         raise InputError(f"The voxel size must be positive, got {options.voxel_size}")
-    options.params.validate()
+    options.config.validate()
     cams = scene_reader.read_cameras(scene, None, options.selected_only, selected)
     bbox, vol_name = volume_of(scene, options, cams, selected)
-    e = est.estimate(bbox[3:] - bbox[:3], options.voxel_size, options.cube_size, options.params.nv)
+    e = est.estimate(bbox[3:] - bbox[:3], options.voxel_size, options.config.cube_size, options.config.params.nv)
     if e.too_large:
         g = e.grid
         raise ResourceError(
@@ -113,7 +114,7 @@ def check_scene(scene, options: RunOptions, selected=None):
     return cams, bbox, vol_name, e, unseen
 
 
-def volume_of(scene, options: RunOptions, cams, selected=None):
+def volume_of(scene, options: SceneRun, cams, selected=None):
     """(bbox (6,), name) of what to reconstruct: the volume object, or the cameras' common view."""
     if options.use_frusta:
         objs = {o.name: o for o in scene_reader.camera_objects(scene, options.selected_only, selected)}
@@ -123,7 +124,7 @@ def volume_of(scene, options: RunOptions, cams, selected=None):
     return scene_reader.volume_bbox(vol), vol.name
 
 
-def prepare_job(scene, options: RunOptions, config: BackendConfig, selected=None) -> PreparedRun:
+def prepare_job(scene, options: SceneRun, config: BackendConfig, selected=None) -> PreparedRun:
     """Check everything, then write JOB_DIR/job.json under a new folder in the cache folder.
 
     Raises SurfaceNetError with a readable message; nothing is left behind then.
@@ -145,9 +146,8 @@ def prepare_job(scene, options: RunOptions, config: BackendConfig, selected=None
     try:
         cameras = scene_reader.read_cameras(scene, job_dir, options.selected_only, selected)
         cameras = [c for c in cameras if c.name not in set(unseen)]
-        job = Job(cameras=cameras, bbox=bbox, voxel_size=options.voxel_size, cube_size=options.cube_size,
-                  params=options.params, device=config.device, weights=config.weights, base_dir=job_dir,
-                  visibility_pass=options.visibility_pass, up=options.up)
+        job = Job(cameras=cameras, bbox=bbox, voxel_size=options.voxel_size, base_dir=job_dir,
+                  config=options.config.replaced(device=config.device, weights=config.weights))
         job.save(os.path.join(job_dir, "job.json"))
         with open(os.path.join(job_dir, "blender.json"), "w") as f:
             json.dump({"run": run_name, "scene": scene.name, "blend": bpy.data.filepath, "volume": vol_name,
@@ -179,7 +179,7 @@ def finish_run(scene, prepared: PreparedRun, outcome: worker_run.Outcome, view_l
         cache_path = os.path.join(prepared.job_dir, cache_path)
     ex = live.extractor(cache_path)
     cache = ex.cache
-    params = prepared.options.params
+    params = prepared.options.config.params
     if params.nv > cache.n_pairs:
         params = dataclasses.replace(params, nv=cache.n_pairs)
     surf = live.extract(ex, params)
@@ -204,7 +204,7 @@ def finish_run(scene, prepared: PreparedRun, outcome: worker_run.Outcome, view_l
     return obj
 
 
-def run_blocking(scene, options: RunOptions, config: BackendConfig, selected=None, on_event=None,
+def run_blocking(scene, options: SceneRun, config: BackendConfig, selected=None, on_event=None,
                  view_layer=None):
     """prepare → start → wait → finish, in one call (batch mode, scripts, background).
 
