@@ -81,7 +81,7 @@ def run_worker(job_dir: str, out=None) -> int:
 
         events.emit("log", message=f"{len(job.cameras)} views, voxel size {job.voxel_size:g}")
         progress = Progress(events.emit)
-        rec = reconstruct(  # twice when job.visibility_pass
+        rec = reconstruct(  # with the job's RunConfig: twice when it has the visibility pass
             job,
             progress=progress,
             log=lambda m: events.emit("log", message=m),
@@ -122,7 +122,8 @@ def _job_inputs(job, job_dir: str) -> list:
     """Files the run reads, which no output may replace."""
     shipped = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")
     return [os.path.join(job_dir, "job.json"), job.weights or os.path.join(shipped, "surfacenet.pt"),
-            os.path.join(shipped, "view_pairs.pt"), *(c.image_path for c in job.cameras if c.image_path)]
+            job.config.view_pair_weights or os.path.join(shipped, "view_pairs.pt"),
+            *(c.image_path for c in job.cameras if c.image_path)]
 
 
 def main(argv=None) -> int:
