@@ -28,6 +28,7 @@ from . import estimate as est
 from . import live, result_object, scene_reader, worker_run
 from .preferences import BackendConfig, backend_config
 from ..surfacenet_addon.run_config import RunConfig
+from ..surfacenet_addon.ply import read_ply
 
 
 @dataclass
@@ -182,7 +183,7 @@ def finish_run(scene, prepared: PreparedRun, outcome: worker_run.Outcome, view_l
     params = prepared.options.config.params
     if params.nv > cache.n_pairs:
         params = dataclasses.replace(params, nv=cache.n_pairs)
-    surf = live.extract(ex, params)
+    surf = worker_points(prepared, outcome, params) or live.extract(ex, params)
     radius = prepared.options.radius or prepared.job.voxel_size / 2
     obj = result_object.make_result_object(
         scene, prepared.run_name, surf.points, surf.colors, cache_path, prepared.job_dir, radius=radius,
@@ -202,6 +203,33 @@ def finish_run(scene, prepared: PreparedRun, outcome: worker_run.Outcome, view_l
         s.point_count = len(surf.points)
         s.status = f"{len(surf.points):,} points"
     return obj
+
+
+@dataclass
+class _Points:
+    points: object
+    colors: object
+
+
+def worker_points(prepared: PreparedRun, outcome: worker_run.Outcome, params):
+    """The points the worker wrote (its PLY) when it extracted them with these very
+    parameters (the job's, as its report confirms), so that a run extracts once for the
+    PLY and not again here: the same points, since the result object keeps float32
+    coordinates, which the PLY holds. None (extract here) otherwise."""
+    if params != prepared.job.params:
+        return None
+    try:
+        with open(outcome.done["report"]) as f:
+            ran = json.load(f)["params"]
+        if (ran["tau"], ran["gamma"], ran["beta"], ran["nv"], ran["subvoxel"]) != (
+                params.tau, params.gamma, params.beta, params.nv, params.subvoxel):
+            return None
+        points, colors, _normals = read_ply(outcome.done["ply"])
+    except (KeyError, TypeError, ValueError, OSError, SurfaceNetError):
+        return None  # an older or a stand-in worker: extract here
+    if colors is None or len(points) != outcome.done.get("points"):
+        return None
+    return _Points(points, colors)
 
 
 def run_blocking(scene, options: SceneRun, config: BackendConfig, selected=None, on_event=None,

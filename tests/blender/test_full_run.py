@@ -72,8 +72,12 @@ def _extract(addon, path, **params):
     return import_module(pkg + ".surface_extraction").extract_surface(cache, Params(**params)), cache
 
 
-def test_reconstruct_live_and_no_torch(scene, addon):
+def test_reconstruct_live_and_no_torch(scene, addon, monkeypatch):
+    live, extracted = addon.operators.live, []
+    real_extract = live.extract
+    monkeypatch.setattr(live, "extract", lambda ex, params: extracted.append(params) or real_extract(ex, params))
     assert bpy.ops.surfacenet.reconstruct() == {"FINISHED"}
+    assert extracted == []  # the panel's settings are the run's: the worker's points, no third extraction
     ro = addon.operators.result_object
     (obj,) = ro.result_objects(scene)
     path = obj[ro.CACHE_KEY]
@@ -81,6 +85,10 @@ def test_reconstruct_live_and_no_torch(scene, addon):
     n = len(obj.data.vertices)
     assert n == len(surf.points) > 0
     _pts, cols = ro.get_points(obj.data)
+    # The object's points are the worker's (its PLY, not extracted again in Blender), and
+    # exactly those of an extraction here: float32 coordinates, the same colours.
+    assert np.array_equal(_pts, surf.points.astype(np.float32).astype(np.float64))
+    assert np.array_equal(cols, surf.colors)
     assert cols.std(axis=0).max() > 5  # coloured from the photos, not one flat colour
     # live τ: a threshold some of the current points fall below (all of them when the
     # probabilities are all equal)
