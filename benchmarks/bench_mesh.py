@@ -18,7 +18,6 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests", "backend"))
-sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
 from synthetic_cache import synthetic_cache  # noqa: E402
 

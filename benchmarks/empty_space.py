@@ -44,8 +44,7 @@ def lost_fraction(full: np.ndarray, fast: np.ndarray, voxel: float) -> float:
 def f_score(points: np.ndarray, ref_path: str, voxel: float) -> float | None:
     if not os.path.exists(ref_path):
         return None
-    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
-    from validate import Reference, measure
+    from benchmarks.evaluation.validation import Reference, measure
 
     return round(measure(points, Reference(np.load(ref_path), voxel))["fscore_1vox"], 4)
 

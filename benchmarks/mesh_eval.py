@@ -25,9 +25,8 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
-from validate import Reference, measure  # noqa: E402
+from benchmarks.evaluation.validation import Reference, measure  # noqa: E402
 
 from surfacenet_addon.job import Params, load_job  # noqa: E402
 from surfacenet_addon.pipeline import RunOptions, reconstruct, reconstruct_two_pass  # noqa: E402

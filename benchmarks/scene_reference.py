@@ -19,10 +19,9 @@ import numpy as np
 from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import cycles_scenes as cs  # noqa: E402
+from benchmarks.evaluation import cycles_scenes as cs  # noqa: E402
 
 
 def main(argv=None) -> int:

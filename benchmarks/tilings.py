@@ -26,10 +26,9 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
-sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
-from validate import (Reference, ablation_settings, find_scenes, measure, reconstruct_command,  # noqa: E402
-                      run_reconstruction, setting_label)
+from benchmarks.evaluation.validation import (Reference, ablation_settings, find_scenes, measure,  # noqa: E402
+                                              reconstruct_command, run_reconstruction, setting_label)
 
 from surfacenet_addon.job import load_job  # noqa: E402
 from surfacenet_addon.ply import read_ply  # noqa: E402

@@ -1,29 +1,15 @@
-"""The validation suite's pure-Python parts: its split (benchmarks/suite_spec.py), DTU-style
-measures with accuracy against the whole surface (benchmarks/validate.measure), and the
-scoring's per-kind means, result cache and silhouettes (benchmarks/suite_score.py)."""
-import importlib.util
+"""The validation suite's pure-Python parts: its split (benchmarks.evaluation.suite_spec),
+DTU-style measures with accuracy against the whole surface (validation.measure), and the
+scoring's per-kind means, result cache and silhouettes (suite_scoring)."""
 import json
 import math
-import os
-import sys
 
 import numpy as np
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
-
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "benchmarks", f"{name}.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-SPEC = _load("suite_spec")
-V = _load("validate")
-S = _load("suite_score")
+from benchmarks.evaluation import suite_scoring as S
+from benchmarks.evaluation import suite_spec as SPEC
+from benchmarks.evaluation import validation as V
 
 
 def _plane(x0, x1, y0, y1, z=0.0, step=0.01):

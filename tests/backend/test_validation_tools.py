@@ -1,10 +1,9 @@
-"""benchmarks/validate.py: the measuring side of the validation, without Blender.
+"""benchmarks.evaluation.validation: the measuring side of the validation, without Blender.
 
 The tables, aggregation and target checks run on fake evaluation dicts; the measures on
 hand-made clouds; the ablation on a synthetic cache; the silhouette check on a sphere seen by
 hand-placed cameras; and one end-to-end run on the tests' tiny generated scene.
 """
-import importlib.util
 import json
 import math
 import os
@@ -13,20 +12,12 @@ import sys
 import numpy as np
 import pytest
 
+from benchmarks.evaluation import validation as V
 from surfacenet_addon.camera import Camera
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-
-def _load_validate():
-    spec = importlib.util.spec_from_file_location("validate", os.path.join(ROOT, "benchmarks", "validate.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-V = _load_validate()
 NAN = float("nan")
 
 

@@ -1,8 +1,7 @@
-"""benchmarks/cycles_scenes.py in real Blender: a tiny validation scene builds, its reference
+"""benchmarks.evaluation.cycles_scenes in real Blender: a tiny validation scene builds, its reference
 points lie on the meshes and are seen by two cameras, its job.json cameras project like
 Blender's own world_to_camera_view, and the same seed builds the same scene."""
 import importlib
-import importlib.util
 import json
 import math
 import os
@@ -15,18 +14,12 @@ from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
 from mathutils import Vector  # noqa: E402
 from mathutils.bvhtree import BVHTree  # noqa: E402
 
+pytestmark = pytest.mark.slow  # a validation scene rendered in Cycles
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 TINY = dict(n_cameras=6, width=96, height=72, samples=8, grid=40, threads=1)
 
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "benchmarks", f"{name}.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-CS = _load("cycles_scenes")
+from benchmarks.evaluation import cycles_scenes as CS  # noqa: E402  (bpy first)
 
 
 @pytest.fixture(scope="module")

@@ -1,30 +1,20 @@
-"""benchmarks/suite_render.py in real Blender: one tiny suite scene of each of two kinds
+"""benchmarks.evaluation.suite_scenes in real Blender: one tiny suite scene of each of two kinds
 builds with its photo textures from scikit-image, a sparse rig of 8-12 views, and a
 front-only facade whose cameras all stand in front of the wall; ground truth as in
 cycles_scenes (reference ⊂ surface)."""
-import importlib.util
 import json
 import os
-import sys
 
 import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
+from benchmarks.evaluation import suite_scenes as SR  # noqa: E402  (bpy first)
+from benchmarks.evaluation import suite_spec as SPEC  # noqa: E402
+pytestmark = pytest.mark.slow  # suite scenes rendered in Cycles
 
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "benchmarks", f"{name}.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-SR = _load("suite_render")
-SPEC = _load("suite_spec")
 TINY = dict(grid=16, samples=1, density=4, threads=1)
 
 

@@ -1,0 +1,1 @@
+"""Benchmarks: the evaluation package (benchmarks.evaluation) and the maintained scripts."""

@@ -1,0 +1,11 @@
+"""What the benchmarks and the tests share: scenes with exact ground truth and their measuring.
+
+validation      DTU-style measures (Reference, measure), tables, ablation, silhouette check,
+                the validation run over the Cycles scenes (numpy, scipy; backend venv)
+suite_spec      the validation suite's kinds, seeds and dev/test split (pure Python)
+suite_scoring   scoring weights and baselines on the suite, its result cache (backend venv)
+cycles_scenes   the Cycles validation scenes and their ground truth (bpy)
+suite_scenes    the suite's scene builders (bpy)
+
+Nothing is imported here, so the backend side never pulls in bpy.
+"""
