@@ -5,7 +5,7 @@ BACKEND := .venv-backend
 BPY := $(VENV)/bin/python
 BK := $(BACKEND)/bin/python
 
-.PHONY: setup test test-backend test-blender demo extension bench clean
+.PHONY: setup test test-fast test-backend test-blender demo extension bench clean
 
 setup: $(VENV)/.ok $(BACKEND)/.ok
 
@@ -23,6 +23,11 @@ test: setup
 	$(BK) -m pytest -q tests/backend
 	$(BPY) -m pytest -q tests/blender
 	$(MAKE) --no-print-directory test-blender42
+
+# For development: everything but the tests marked slow (tests/pytest.ini), a few minutes.
+test-fast: setup
+	$(BK) -m pytest -q -m "not slow" tests/backend
+	$(BPY) -m pytest -q -m "not slow" tests/blender
 
 demo: setup
 	$(BPY) demo/run_demo.py --out demo_out

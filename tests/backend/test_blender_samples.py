@@ -15,6 +15,8 @@ from surfacenet_addon.training.blender_samples import BlenderPool, load_scene, p
 from surfacenet_addon.training.config import TrainConfig
 from surfacenet_addon.training.scene_generator import look_at, random_rotation
 
+pytestmark = pytest.mark.slow  # training samples rendered through Blender
+
 HALF = 0.5  # the cube spans [-0.5, 0.5]³
 W, H, F, N_VIEWS, DIST = 80, 60, 70.0, 6, 3.0
 

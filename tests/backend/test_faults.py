@@ -24,6 +24,8 @@ from surfacenet_addon.image_intrinsics import fit_intrinsics
 from surfacenet_addon.job import job_from_json
 from surfacenet_addon.run_estimate import describe, network_seconds
 
+pytestmark = pytest.mark.slow  # signals and faults at each stage of real CLI and worker runs (about 2 minutes)
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ENV = dict(os.environ, PYTHONPATH=ROOT, SURFACENET_THREADS="1")
 

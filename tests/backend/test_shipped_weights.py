@@ -11,6 +11,8 @@ from surfacenet_addon.weights import default_weights_path, load_weights
 
 #: F at τ = 0.7 (1-voxel tolerance, 3 pairs fused) of the shipped weights on the cubes below,
 #: as docs/MODEL_CARD.md states it. bf16 kernels differ slightly between CPUs, hence the slack.
+pytestmark = pytest.mark.slow  # the shipped network scored on held-out cubes
+
 DOCUMENTED_F = 0.750
 TOLERANCE = 0.03
 #: Validation-range seeds (never used for training), apart from the trainer's own.

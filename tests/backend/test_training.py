@@ -18,6 +18,8 @@ from surfacenet_addon.training.train import (
 from surfacenet_addon.weights import load_weights
 
 
+pytestmark = pytest.mark.slow  # real training steps on rendered samples
+
 @pytest.fixture(autouse=True)
 def one_thread():
     """These tests are many small ops: one thread is faster on a shared 2-core machine."""

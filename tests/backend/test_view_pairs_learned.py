@@ -23,8 +23,6 @@ from surfacenet_addon.view_embedding import (
 from surfacenet_addon.view_pairs import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
 from surfacenet_addon.volume import cube_margin
 
-shipped = pytest.mark.skipif(not os.path.exists(SHIPPED_VIEW_PAIRS), reason="no shipped view-pair weights")
-
 
 @pytest.fixture(autouse=True)
 def _one_thread():
@@ -57,7 +55,6 @@ def _random_models(seed=0):
 # Embedding
 
 
-@shipped
 def test_embedding_puts_positives_closer_than_negatives_on_held_out_patches():
     from surfacenet_addon.synthetic_scene import ring_rig
     from surfacenet_addon.training.samples import render_scene
@@ -227,7 +224,6 @@ def test_patch_contrast_is_the_raw_contrast_below_the_floor():
     assert c[3] == pytest.approx(0.05)
 
 
-@shipped
 @pytest.mark.parametrize("seed, flat", [(900_011, True), (900_013, False)])
 def test_rejection_skips_free_space_against_a_flat_backdrop(tmp_path, seed, flat):
     """A tall box over a scene: shot against one flat colour (900 011), the cubes that the
@@ -254,7 +250,6 @@ def test_rejection_skips_free_space_against_a_flat_backdrop(tmp_path, seed, flat
     assert plan.counts["rejected_flat"] <= plan.counts["cubes_rejected"] == int((~plan.keep).sum())
 
 
-@shipped
 def test_rejection_keeps_every_cube_that_holds_surface(scene):
     job, views, ref = scene
     from surfacenet_addon.pipeline import plan_cubes
@@ -294,7 +289,6 @@ def test_weights_round_trip(tmp_path):
         torch.testing.assert_close(a, b)
 
 
-@shipped
 def test_shipped_weights_load_and_are_small():
     models = load_view_pair_weights()
     assert os.path.getsize(SHIPPED_VIEW_PAIRS) < 4e6

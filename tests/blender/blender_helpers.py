@@ -19,17 +19,6 @@ BLENDER_PYTHON = sys.executable
 FAKE_WORKER = os.path.join(HERE, "fake_worker.py")
 
 
-def _have_module(name: str) -> bool:
-    return os.path.isfile(os.path.join(ROOT, "surfacenet_addon", name + ".py"))
-
-
-#: surface_extraction and ply are being written; tests that need them skip until they land.
-HAVE_EXTRACTION = _have_module("surface_extraction") and _have_module("result_cache")
-HAVE_PLY = _have_module("ply")
-needs_extraction = pytest.mark.skipif(not HAVE_EXTRACTION, reason="surfacenet_addon.surface_extraction not there yet")
-needs_ply = pytest.mark.skipif(not HAVE_PLY, reason="surfacenet_addon.ply not there yet")
-
-
 def write_png(path: str, w: int, h: int, seed: int = 0) -> str:
     """A small random-noise PNG written through Blender."""
     rng = np.random.default_rng(seed)

@@ -17,6 +17,8 @@ import pytest
 from datagen import labels, render_dataset, rigs, scene_families, shapes
 
 SIDE, CENTRE = 0.8, np.array([0.2, -0.1, 0.4])
+pytestmark = pytest.mark.slow  # scenes rendered in Cycles
+
 EYES = np.array([[3.0, 0.0, 0.6], [2.2, 2.2, 0.6]])  # camera 0 looks along −x, camera 1 from 45° aside
 W, H = 64, 48
 

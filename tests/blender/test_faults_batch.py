@@ -14,7 +14,10 @@ import pytest
 
 from blender_helpers import BACKEND_PYTHON, ROOT, process_alive, ring_scene
 
-pytestmark = pytest.mark.skipif(not os.path.isfile(BACKEND_PYTHON), reason="no backend venv (.venv-backend)")
+pytestmark = [
+    pytest.mark.slow,  # faults of real batch runs
+    pytest.mark.skipif(not os.path.isfile(BACKEND_PYTHON), reason="no backend venv (.venv-backend)"),
+]
 
 _WEIGHTS = """
 import sys, torch

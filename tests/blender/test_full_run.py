@@ -14,12 +14,11 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_helpers import BACKEND_PYTHON, ROOT, needs_extraction, needs_ply, process_alive
+from blender_helpers import BACKEND_PYTHON, ROOT, process_alive
 
 pytestmark = [
+    pytest.mark.slow,  # real reconstructions from Blender and the batch script
     pytest.mark.skipif(not os.path.isfile(BACKEND_PYTHON), reason="no backend venv (.venv-backend)"),
-    pytest.mark.skipif(not os.path.isfile(os.path.join(ROOT, "surfacenet_addon", "worker.py")), reason="no worker yet"),
-    needs_extraction,
 ]
 SHIPPED = os.path.join(ROOT, "surfacenet_addon", "weights", "surfacenet.pt")
 
@@ -117,7 +116,6 @@ def test_cancel_real_worker(scene, addon, prefs):
     assert not os.path.exists(os.path.join(prepared.job_dir, "result.npz"))
 
 
-@needs_ply
 def test_batch_end_to_end(rendered, addon, tmp_path):
     from importlib import import_module
 
@@ -161,7 +159,6 @@ def test_batch_failure_exit_code(rendered, tmp_path):
     assert "error: No volume" in p.stderr and "'NoSuchBox'" in p.stderr
 
 
-@needs_ply
 def test_batch_visibility_pass(rendered, addon, tmp_path):
     """The visibility pass (on by default) reaches the worker through the job: two runs, the
     report says so; --no-visibility-pass runs once."""

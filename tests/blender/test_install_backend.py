@@ -17,8 +17,8 @@ import pytest
 
 from blender_helpers import ADDON, ROOT, process_alive
 
-SHIPPED = os.path.join(ROOT, "surfacenet_addon", "weights", "surfacenet.pt")
 
+pytestmark = pytest.mark.slow  # pip installs of the backend (a minute and more)
 
 def _bi(addon):
     from importlib import import_module
@@ -89,7 +89,6 @@ def test_install_fills_in_the_backend(installed, addon, prefs):
     assert "torch" not in sys.modules
 
 
-@pytest.mark.skipif(not os.path.isfile(SHIPPED), reason="no shipped weights")
 def test_reconstruct_with_installed_backend(installed, addon, prefs, tmp_path):
     sys.path.insert(0, os.path.join(ROOT, "demo"))
     import make_scene

@@ -2,8 +2,9 @@
 import time
 
 import numpy as np
+import pytest
 
-from blender_helpers import needs_extraction
+pytestmark = pytest.mark.slow  # timings of the live sliders on a large cache
 
 
 def _big_cache(addon, path, target=1_000_000, seed=0):
@@ -37,7 +38,6 @@ def _big_cache(addon, path, target=1_000_000, seed=0):
     return M
 
 
-@needs_extraction
 def test_tau_gamma_on_a_million_candidates(empty_scene, addon, tmp_path):
     path = str(tmp_path / "big.npz")
     M = _big_cache(addon, path)

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import bpy
 import pytest
 
-from blender_helpers import make_fake_backend, needs_extraction, process_alive, ring_scene
+from blender_helpers import make_fake_backend, process_alive, ring_scene
 
 
 class FakeWM:
@@ -77,7 +77,6 @@ def _drive(op, ctx, esc_at=None, timeout=30):
     raise AssertionError("the modal operator did not finish")
 
 
-@needs_extraction
 def test_modal_run_to_result(empty_scene, addon, prefs, tmp_path):
     ring_scene(empty_scene, tmp_path)
     prefs.backend_python = make_fake_backend(tmp_path, "done")

@@ -4,7 +4,7 @@ import re
 
 import bpy
 
-from blender_helpers import make_fake_backend, needs_extraction, ring_scene
+from blender_helpers import make_fake_backend, ring_scene
 
 
 class FakeLayout:
@@ -75,8 +75,12 @@ def test_main_panel_with_scene(empty_scene, addon, tmp_path):
     empty_scene.surfacenet.visibility_pass = False
     one = estimate_line()
     assert one != two and one.split(" on CPU")[1] == two.split(" on CPU")[1], (one, two)
-    for cls in (bpy.types.SURFACENET_PT_settings,):
-        _draw(cls, bpy.context)
+
+
+def test_settings_panel_offers_every_run_setting(empty_scene, addon):
+    log = _draw(bpy.types.SURFACENET_PT_settings, bpy.context)
+    names = [n for kind, n in log if kind == "prop"]
+    assert names == ["use_adaptive", "tau", "beta", "gamma", "nv", "subvoxel", "point_radius", "replace_previous"]
 
 
 def test_main_panel_without_volume(empty_scene, addon):
@@ -92,7 +96,6 @@ def test_camera_panel(empty_scene, addon, tmp_path):
     assert ("prop", "surfacenet_image") in log
 
 
-@needs_extraction
 def test_result_panels(empty_scene, addon, prefs, tmp_path):
     ring_scene(empty_scene, tmp_path)
     prefs.backend_python = make_fake_backend(tmp_path, "done")
@@ -103,7 +106,13 @@ def test_result_panels(empty_scene, addon, prefs, tmp_path):
     assert {"tau", "gamma", "use_adaptive", "beta", "nv", "subvoxel"} <= set(names)
     assert any(n.startswith('["Socket_') for n in names)  # the point radius
     assert ("operator", "surfacenet.export_ply") in log
-    _draw(bpy.types.SURFACENET_PT_evaluate, bpy.context)
+    log = _draw(bpy.types.SURFACENET_PT_evaluate, bpy.context)
+    assert log == [("prop", "eval_reference"), ("operator", "surfacenet.evaluate")]  # nothing measured yet
+    bpy.context.active_object["surfacenet_eval"] = {
+        "accuracy_mean": 0.012, "accuracy_median": 0.008, "accuracy_mean_vox": 1.2,
+        "completeness_mean": 0.02, "completeness_median": 0.01, "completeness_mean_vox": 2.0}
+    labels = [t for kind, t in _draw(bpy.types.SURFACENET_PT_evaluate, bpy.context) if kind == "label"]
+    assert labels == ["Accuracy: 0.012 / 0.008 (1.20 vox)", "Completeness: 0.02 / 0.01 (2.00 vox)"]
 
 
 def test_preferences_draw(addon, prefs):

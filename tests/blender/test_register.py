@@ -42,8 +42,17 @@ def test_register_unregister_twice(addon):
 
 
 def test_panel_in_sidebar_tab(addon):
-    cls = bpy.types.SURFACENET_PT_main
-    assert (cls.bl_space_type, cls.bl_region_type, cls.bl_category) == ("VIEW_3D", "UI", "SurfaceNet")
+    """Every SurfaceNet panel Blender registered sits in the 3D view's sidebar, under the main
+    panel of the "SurfaceNet" tab (a child's parent registered too)."""
+    registered = {c.__name__: c for c in bpy.types.Panel.__subclasses__() if c.__name__.startswith("SURFACENET_PT_")}
+    assert {"SURFACENET_PT_main", "SURFACENET_PT_settings", "SURFACENET_PT_result", "SURFACENET_PT_evaluate",
+            "SURFACENET_PT_camera"} <= set(registered)
+    for name, cls in registered.items():
+        assert cls.is_registered and getattr(bpy.types, name) is cls
+        assert (cls.bl_space_type, cls.bl_region_type, cls.bl_category) == ("VIEW_3D", "UI", "SurfaceNet"), name
+        parent = getattr(cls, "bl_parent_id", "")
+        assert not parent or parent in registered, (name, parent)
+    assert not getattr(bpy.types.SURFACENET_PT_main, "bl_parent_id", "")
 
 
 def test_no_torch_in_blender(addon):

@@ -9,7 +9,7 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_helpers import (evaluated_point_count, make_fake_backend, needs_extraction, needs_ply, process_alive,
+from blender_helpers import (evaluated_point_count, make_fake_backend, process_alive,
                              ring_scene)
 
 
@@ -33,7 +33,6 @@ def fake_result(empty_scene, addon, prefs, tmp_path):
     return objs[0]
 
 
-@needs_extraction
 def test_result_object(fake_result, addon):
     obj = fake_result
     ro = addon.operators.result_object
@@ -55,7 +54,6 @@ def test_result_object(fake_result, addon):
     assert "torch" not in sys.modules
 
 
-@needs_extraction
 def test_live_tau_gamma_nv(fake_result, addon):
     obj = fake_result
     path = obj["surfacenet_cache"]
@@ -76,7 +74,6 @@ def test_live_tau_gamma_nv(fake_result, addon):
     assert "at most 2" in s.status and len(obj.data.vertices) == n
 
 
-@needs_extraction
 def test_live_subvoxel_toggle(fake_result, addon):
     from importlib import import_module
 
@@ -100,7 +97,6 @@ def test_live_subvoxel_toggle(fake_result, addon):
     assert np.allclose(lattice_index(), moved, atol=1e-3)
 
 
-@needs_extraction
 def test_cache_gone(fake_result, addon):
     obj = fake_result
     path = obj["surfacenet_cache"]
@@ -113,7 +109,6 @@ def test_cache_gone(fake_result, addon):
         bpy.ops.surfacenet.refresh()
 
 
-@needs_extraction
 def test_earlier_results_kept_unless_replace(fake_result, empty_scene, addon):
     ro = addon.operators.result_object
     assert bpy.ops.surfacenet.reconstruct() == {"FINISHED"}
@@ -125,8 +120,6 @@ def test_earlier_results_kept_unless_replace(fake_result, empty_scene, addon):
     assert len(results) == 1 and results[0].name not in names[:1]
 
 
-@needs_extraction
-@needs_ply
 def test_export_ply(fake_result, addon, tmp_path):
     from importlib import import_module
 
@@ -204,7 +197,6 @@ def test_unregister_kills_running_worker(empty_scene, addon, prefs, tmp_path):
     assert not any(process_alive(p) for p in pids)
 
 
-@needs_extraction
 def test_evaluate_against_reference_mesh(fake_result, addon, prefs, empty_scene):
     """The synthetic cache's points lie on a sphere of radius 0.3 at the volume's centre."""
     from blender_helpers import BACKEND_PYTHON
