@@ -33,12 +33,14 @@ def test_no_weights_means_no_run(tmp_path, monkeypatch, capsys):
 
 
 def test_reconstruct_and_evaluate_a_generated_scene(tmp_path):
+    # An untrained network at τ 0.01 without ray pooling: whatever it predicts, the voxels the
+    # views see come out as points, so the checks on them always run.
     job = tiny_scene(tmp_path)
     w = untrained_weights(tmp_path)
     out = tmp_path / "out" / "points.ply"
     rep = tmp_path / "report.json"
     r = run_cli("reconstruct", str(tmp_path / "scene" / "job.json"), "--format", "json", "--out", str(out),
-                "--weights", w, "--nv", "2", "--report", str(rep), "--tau", "0.5", "--gamma", "0")
+                "--weights", w, "--nv", "2", "--report", str(rep), "--tau", "0.01", "--gamma", "0")
     assert r.returncode == 0, r.stderr
     assert "time per stage" in r.stderr and "ETA" in r.stderr
     pts, cols, _ = read_ply(str(out))
@@ -47,16 +49,17 @@ def test_reconstruct_and_evaluate_a_generated_scene(tmp_path):
     assert report["params"]["nv"] == 2 and report["precision"] in ("bfloat16", "float32")
     assert "first_pass_seconds" in report["visibility_pass"]  # two runs by default
     assert os.path.exists(tmp_path / "out" / "points.npz")
-    if len(pts):
-        lo, hi = job.bbox[:3], job.bbox[3:]
-        assert np.all(pts >= lo - 1e-6) and np.all(pts <= hi + 1e-6)
-        assert cols is not None and cols.shape == pts.shape
+    assert len(pts) > 0
+    lo, hi = job.bbox[:3], job.bbox[3:]
+    assert np.all(pts >= lo - 1e-6) and np.all(pts <= hi + 1e-6)
+    assert cols is not None and cols.shape == pts.shape
     e = run_cli("evaluate", str(out), "--reference", str(tmp_path / "scene" / "reference.npy"), "--voxel-size", str(job.voxel_size))
     assert e.returncode == 0, e.stderr
     res = json.loads(e.stdout)
     assert {"accuracy_mean", "accuracy_median", "completeness_mean", "completeness_median", "accuracy_mean_vox"} <= set(res)
 
 
+@pytest.mark.slow  # the real network on a shared data set
 def test_reconstruct_dino_sparse_ring(tmp_path):
     path = shared_dataset("middlebury_dinoSparseRing")
     w = untrained_weights(tmp_path)
