@@ -15,7 +15,7 @@ import numpy as np
 from .errors import InputError
 from .job import Job
 from .view_selection.geometric import PairRule, cube_test_points, pair_angles, select_pairs, view_coverage
-from .geometry.volume import make_grid, tile_cubes
+from .geometry.volume import cameras_seeing, make_grid, tile_cubes
 
 #: Cubes planned at a time in plan_cubes: its (chunk, 65, 3) test points and (chunk, V, V)
 #: angles are all that grows with the volume, and only for one chunk.
@@ -49,8 +49,7 @@ def plan_cubes(job: Job, rule: PairRule):
     sizes = np.array([[c.width, c.height] for c in job.cameras], float)
     cam_centers = np.stack([c.center for c in job.cameras])
     nv = job.params.nv
-    # Chunked: only the seen cubes' pairs and each view's best coverage outlive a chunk.
-    best_cov = np.zeros(len(job.cameras))
+    # Chunked: only the seen cubes' pairs outlive a chunk.
     kept = []
     two_see = False  # some cube is seen by two views: no pair then means the angle limit
     for a in range(0, len(origins), PLAN_CHUNK):
@@ -58,13 +57,14 @@ def plan_cubes(job: Job, rule: PairRule):
         pts = cube_test_points(o, grid.origin, grid.voxel_size, s)
         cov = view_coverage(pts, K, R, t, sizes)
         ang = pair_angles(pts[:, -1], cam_centers)
-        np.maximum(best_cov, cov.max(0), out=best_cov)
         two_see = two_see or bool(((cov >= rule.min_coverage).sum(1) >= 2).any())
         p, w, _ = select_pairs(cov, ang, nv, rule)
         seen = w.sum(1) > 0
         kept.append((o[seen], p[seen], w[seen]))
     n_seen = sum(len(k[0]) for k in kept)
-    blind = [c.name for v, c in enumerate(job.cameras) if best_cov[v] == 0]
+    # The same test as the Blender layer's, which leaves these cameras out before a run.
+    seeing = set(cameras_seeing(job.bbox, job.cameras))
+    blind = [c.name for c in job.cameras if c.name not in seeing]
     if len(blind) == len(job.cameras):
         raise InputError("no camera sees the volume: check the box and the cameras")
     if blind:

@@ -118,9 +118,9 @@ def volume_samples(bbox: np.ndarray, n: int = 7) -> np.ndarray:
 
 def cameras_seeing(bbox: np.ndarray, cameras) -> list[str]:
     """Names of the cameras (camera.Camera) in whose image some part of the box lies, sampled
-    on volume_samples' grid: the Blender layer's check before a run (it leaves the others out).
-    The pipeline tests again per cube (pipeline.plan_cubes: a camera that covers no cube's
-    test points is an error there)."""
+    on volume_samples' grid. The one test of "does this camera see the volume": the Blender
+    layer leaves the other cameras out before a run (operators/scene_reader.py), and the
+    pipeline refuses a job that still has one (cube_plan.plan_cubes)."""
     pts = volume_samples(bbox)
     names = []
     for cam in cameras:
