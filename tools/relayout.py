@@ -1,9 +1,10 @@
-"""One-off rewrite of imports for the package layout of issue 20 (delete after the merge).
+"""The import rewrite of the package layout of issue 20, kept as the record of what moved where.
 
     python tools/relayout.py --move              # git mv the modules (skips what moved already)
     python tools/relayout.py FILE...             # rewrite imports and mentions in these files
 
-The rewrite is idempotent: a file that already uses the new paths is left as it is, so it can
+Run it on code written against the old layout (a branch from before the move) to bring its
+imports up to date. The rewrite is idempotent: a file that already uses the new paths is left as it is, so it can
 be run again on files that changed meanwhile. It rewrites
 - `from surfacenet_addon.old import a, b` and `from surfacenet_addon import old` (names that
   moved between modules go to their new module; a renamed name is renamed in the file too),
