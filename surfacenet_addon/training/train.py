@@ -420,7 +420,24 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--workers", type=int, default=1, help="data processes (CPU; 0 = make batches in the training process)")
     ap.add_argument("--max-minutes", type=float, help="stop after this much wall time (single process only)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="override a config field, e.g. lr=0.01 or sample.n_pairs=6")
+    ap.add_argument("--export", metavar="WEIGHTS", help="write RUN_DIR/last.pt's network as a weights file (fp16, like "
+                    "the shipped one; what --weights and the suite take) and exit: no training")
     return ap.parse_args(argv)
+
+
+def export_checkpoint(ckpt: str, out: str) -> dict:
+    """A training checkpoint's network → a weights file (weights.save_weights, fp16), so that any
+    step can be scored or shipped, not only the best.pt the trainer's own validation picked.
+    Returns the meta written with it (step, samples, training hours)."""
+    st = torch.load(ckpt, map_location="cpu", weights_only=True)
+    if not isinstance(st, dict) or st.get("format") != CKPT_FORMAT:
+        raise ValueError(f"{ckpt} is not a training checkpoint")
+    net = SurfaceNet(SurfaceNetConfig(width=float(st["config"]["width"])))
+    net.load_state_dict(st["model"])
+    meta = {"step": st["step"], "samples": st["samples"], "train_hours": st["elapsed_s"] / 3600,
+            "s": st["config"]["sample"]["s"], "n_pairs": st["config"]["sample"]["n_pairs"], "source": os.path.abspath(ckpt)}
+    save_weights(out, net, meta=meta)
+    return meta
 
 
 def _apply_overrides(d: dict, sets: list[str]) -> dict:
@@ -436,6 +453,14 @@ def _apply_overrides(d: dict, sets: list[str]) -> dict:
 
 def main(argv: list[str]) -> int:
     args = parse_args(argv)
+    if args.export:
+        ckpt = os.path.join(args.out, "last.pt")
+        if not os.path.exists(ckpt):
+            print(f"no checkpoint to export: {ckpt} does not exist", file=sys.stderr)
+            return 2
+        meta = export_checkpoint(ckpt, args.export)
+        print(f"wrote {args.export} (step {meta['step']}, {meta['samples']:,} cubes, {meta['train_hours']:.2f} h)")
+        return 0
     if args.threads:
         torch.set_num_threads(args.threads)
     # torchrun sets WORLD_SIZE / RANK / LOCAL_RANK / MASTER_ADDR / MASTER_PORT

@@ -192,6 +192,21 @@ def test_init_from_weights_starts_a_fresh_run_from_that_network(tmp_path):
         Trainer(small_config(width=0.5), None, "cpu").init_from_weights(path)
 
 
+def test_export_writes_the_checkpoints_network_as_weights(tmp_path):
+    cfg = small_config(batch=2, steps=10)
+    a = Trainer(cfg, str(tmp_path), "cpu")
+    a.step_once()
+    a.save(str(tmp_path / "last.pt"))
+    out = tmp_path / "step1.pt"
+    assert main(["--out", str(tmp_path), "--export", str(out)]) == 0
+    model, meta = load_weights(str(out))
+    assert meta["step"] == 1 and meta["samples"] == 2 and model.config.width == cfg.width
+    for (k, pa), pb in zip(a.net.state_dict().items(), model.state_dict().values()):
+        # fp16 storage, like the shipped weights
+        assert torch.allclose(pa.float(), pb.float(), rtol=1e-3, atol=1e-3), k
+    assert main(["--out", str(tmp_path / "nothing"), "--export", str(out)]) == 2
+
+
 def test_plain_backdrop_is_one_colour_per_view_and_the_sky_is_not():
     scene, rig = sphere_scene(0.4), ring_rig(3, W=48, H=48)
     for p, flat in ((1.0, True), (0.0, False)):
