@@ -1,6 +1,6 @@
 """Camera rigs like real captures: full rings at one or two constant elevations, front-only
 arcs (facades), hemispheres, DTU-like rows of arcs, and sparse 8–12 view sets; and the
-cameras' matrices in the OpenCV convention (../shared/NOTES.md "Cameras").
+cameras' matrices in the OpenCV convention (docs/ARCHITECTURE.md, "Conventions").
 
 A rig is a list of (eye, target) pairs in world units; cameras look at their target with +z
 of the world up in the image. Needs bpy only for making the camera objects.

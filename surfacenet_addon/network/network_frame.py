@@ -129,7 +129,7 @@ class InFrame(torch.nn.Module):
 def turn_world(job, up: str):
     """A copy of job in a world turned so that its +z points along the grid axis `up` (world
     points p become Q p: cameras R → R Qᵀ, the box's corners turned). Returns (job, Q). For
-    checking that reconstructions follow the scene's up (tests, benchmarks/up_frame.py)."""
+    checking that reconstructions follow the scene's up (tests/backend/test_network_frame.py)."""
     import copy
 
     Q = frame_for_up(axis_vector(up)).matrix().T  # the frame's inverse: +z onto `up`

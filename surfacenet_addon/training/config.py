@@ -8,7 +8,7 @@ Choices (see docs/MODEL_CARD.md for the run that produced the shipped weights):
   is a full forward and backward pass. With ~2 CPU cores, 2 pairs per cube sees 3× more
   distinct cubes per hour while still teaching the network that its outputs are fused over
   pairs (and one occluded pair does not have to carry a voxel alone). Use 6 on a GPU.
-- width 0.5 on a CPU: the probe in ../shared/NOTES.md found half width learning as well per
+- width 0.5 on a CPU: a probe found half width learning as well per
   sample at 2.8× the speed. 1.0 is the paper's network.
 - SGD with Nesterov momentum 0.9, L2 1e-4 (the paper), linear warm-up then cosine decay.
 """
