@@ -9,6 +9,8 @@ Sizes are (width, height), the order Camera uses.
 """
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from ..errors import InputError
@@ -87,16 +89,22 @@ def _decode(path: str) -> np.ndarray:
     return img
 
 
-def _read_bytes(path: str) -> bytes:
+@contextlib.contextmanager
+def _reading(path: str):
+    """Turn the OSErrors of reading an image file into InputErrors that name it."""
     try:
-        with open(path, "rb") as f:
-            return f.read()
+        yield
     except FileNotFoundError:
         raise InputError(f"image not found: {path}") from None
     except IsADirectoryError:
         raise InputError(f"image path is a folder, not a file: {path}") from None
     except OSError as e:
         raise InputError(f"cannot read image {path}: {e.strerror or e}") from None
+
+
+def _read_bytes(path: str) -> bytes:
+    with _reading(path), open(path, "rb") as f:
+        return f.read()
 
 
 def _to_uint8(img: np.ndarray, path: str) -> np.ndarray:
@@ -111,14 +119,8 @@ def _to_uint8(img: np.ndarray, path: str) -> np.ndarray:
 
 def _read_header(path: str) -> tuple[int, int, int] | None:
     """(W, H, channels) from a PNG or JPEG header; None for other or unparsable files."""
-    try:
+    with _reading(path):
         found = read_header(path)
-    except FileNotFoundError:
-        raise InputError(f"image not found: {path}") from None
-    except IsADirectoryError:
-        raise InputError(f"image path is a folder, not a file: {path}") from None
-    except OSError as e:
-        raise InputError(f"cannot read image {path}: {e.strerror or e}") from None
     if found is None or found[0] not in ("png", "jpeg"):
         return None
     return found[1], found[2], found[3]
