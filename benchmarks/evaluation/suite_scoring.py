@@ -2,10 +2,12 @@
 
     .venv-backend/bin/python benchmarks/suite_score.py --weights W --out runs/suite_scores/NAME
         [--suite runs/suite] [--split dev|test|all] [--baselines] [--no-shipped]
-        [--real] [--dtu] [--threads 2]
+        [--real] [--dtu] [--threads 2] [--tau T] [--gamma G] [--nv N] [--cli="OPTIONS"]
 
 Every scene of the suite (benchmarks/suite_render.py) in the split is reconstructed through
-the CLI with the defaults (τ 0.7, γ 0.8, N_v 5, s 32, visibility pass, sub-voxel points) by
+the CLI with the product's defaults (validation.BASE: run_config.Params' τ, γ, N_v; s 32,
+visibility pass, sub-voxel points), or with the settings given (--tau, --gamma, --nv, and
+--cli="..." for any further reconstruct option, e.g. --cli="--first-pass-nv 2"), by
     weights             the given weights (left out: only the shipped ones are scored),
     shipped             the shipped weights (unless --no-shipped, or W is the shipped file),
 and with --baselines also
@@ -76,12 +78,37 @@ def file_sha256(path: str) -> str:
     return h.hexdigest()
 
 
-def result_key(method: str, weights_sha: str | None, job_sha: str) -> dict:
+def run_settings(tau: float | None = None, gamma: float | None = None, nv: int | None = None,
+                 args: list[str] | None = None) -> dict:
+    """The settings every reconstruction of a scoring runs with (and its results' cache key):
+    the product's defaults (validation.BASE) where not given, the visibility pass's first-run
+    pairs (the CLI's default, or what `args` say), and `args`, further CLI options (e.g.
+    ["--first-pass-nv", "2"]), left out when there are none."""
+    from surfacenet_addon.run_config import RunConfig
+
+    s = dict(V.BASE)
+    s.update({k: v for k, v in (("tau", tau), ("gamma", gamma), ("nv", nv)) if v is not None})
+    args = list(args or [])
+    first = RunConfig.first_pass_nv if "--first-pass-nv" not in args else int(args[args.index("--first-pass-nv") + 1])
+    s["first_pass_nv"] = None if "--no-visibility-pass" in args else min(first or s["nv"], s["nv"])
+    if args:
+        s["args"] = args
+    return s
+
+
+def _command(dataset: str, ply: str, method: str, weights: str | None, settings: dict, threads: int | None,
+             extra: list[str] | None = None, **kw) -> list[str]:
+    return V.reconstruct_command(dataset, ply, method, weights, tau=settings["tau"], gamma=settings["gamma"],
+                                 nv=settings["nv"], cube_size=settings["cube_size"], threads=threads,
+                                 extra=list(extra or []) + settings.get("args", []), **kw)
+
+
+def result_key(method: str, weights_sha: str | None, job_sha: str, settings: dict | None = None) -> dict:
     """What a cached result must match to be reused: the method (for a network, its weights'
-    hash), the scene's job.json hash and the reconstruction settings."""
+    hash), the scene's job.json hash and the reconstruction settings (run_settings)."""
     return {"method": "photo-consistency" if method == "photo-consistency" else "surfacenet",
             "weights_sha256": weights_sha if method != "photo-consistency" else None,
-            "untrained": method == "untrained", "job_sha256": job_sha, "params": dict(V.BASE)}
+            "untrained": method == "untrained", "job_sha256": job_sha, "params": settings or run_settings()}
 
 
 def find_cached(out: str, scene: str, label: str, key: dict) -> dict | None:
@@ -161,12 +188,21 @@ def format_rows(rows: list[tuple[str, str, dict]], title: str) -> str:
     return "\n".join(lines)
 
 
-def format_summary(results: dict, specs: list[dict], methods: list[str]) -> str:
+def settings_label(settings: dict) -> str:
+    """τ 0.6, γ 0.6, N_v 3 (first run 2), s 32 (and any further CLI options): a table's
+    settings line."""
+    first = settings.get("first_pass_nv")
+    text = (f"τ {settings['tau']:g}, γ {settings['gamma']:g}, N_v {settings['nv']}"
+            f"{f' (first run {first})' if first else ''}, s {settings['cube_size']}")
+    return text + "".join(f", {a}" if a.startswith("--") else f" {a}" for a in settings.get("args", []))
+
+
+def format_summary(results: dict, specs: list[dict], methods: list[str], settings: dict | None = None) -> str:
     """The scene table, then each half's per-kind and overall means."""
     rows = [(s["name"], m, results[s["name"]][m]) for s in specs if s["name"] in results for m in methods
             if m in results[s["name"]]]
-    parts = [format_rows(rows, "Validation suite, every scene (accuracy, completeness in voxels; τ 0.7, γ 0.8, "
-                               "N_v 5, s 32)")]
+    parts = [format_rows(rows, "Validation suite, every scene (accuracy, completeness in voxels; "
+                               f"{settings_label(settings or run_settings())})")]
     for split, by_method in summarise(results, specs, methods).items():
         agg = []
         for kind in suite_spec.KINDS:
@@ -231,7 +267,7 @@ BACKDROP_THRESHOLD = {"dino": 40, "temple": 80}
 
 
 def middlebury_check(par: str, out_dir: str, weights: str | None, threads: int | None, log=None,
-                     threshold: int | None = None) -> dict:
+                     threshold: int | None = None, settings: dict | None = None) -> dict:
     """Reconstruct a Middlebury sparse ring at 0.5 mm voxels with the defaults and measure the
     share of points on the object (inside every view's dark-backdrop silhouette, strictly and
     within a voxel's footprint). threshold: the backdrop's (default BACKDROP_THRESHOLD by
@@ -247,8 +283,8 @@ def middlebury_check(par: str, out_dir: str, weights: str | None, threads: int |
     ply = os.path.join(out_dir, "real", f"{name}.ply")
     os.makedirs(os.path.dirname(ply), exist_ok=True)
     voxel = 0.0005
-    cmd = V.reconstruct_command(par, ply, "trained", weights, fmt="middlebury", threads=threads,
-                                extra=["--voxel-size", repr(voxel)])
+    cmd = _command(par, ply, "trained", weights, settings or run_settings(), threads,
+                   extra=["--voxel-size", repr(voxel)], fmt="middlebury")
     rep = V.run_reconstruction(cmd, ply, log)
     res = {"dataset": par, "voxel_size": voxel, "backdrop_threshold": threshold, "report": {k: rep.get(k) for k in ("points", "seconds", "error")}}
     if "error" in rep:
@@ -265,7 +301,7 @@ def middlebury_check(par: str, out_dir: str, weights: str | None, threads: int |
     return res
 
 
-def dtu_picture(out_dir: str, weights: str | None, threads: int | None, log=None) -> dict:
+def dtu_picture(out_dir: str, weights: str | None, threads: int | None, log=None, settings: dict | None = None) -> dict:
     """Reconstruct DTU scan 9 (1 mm voxels, the defaults) and render its picture from the
     first photo's camera with the Blender venv."""
     path = os.path.join(DATA, "dtu_scan9")
@@ -273,8 +309,8 @@ def dtu_picture(out_dir: str, weights: str | None, threads: int | None, log=None
         return {"skipped": f"{path} not found"}
     ply = os.path.join(out_dir, "real", "dtu_scan9.ply")
     os.makedirs(os.path.dirname(ply), exist_ok=True)
-    rep = V.run_reconstruction(V.reconstruct_command(path, ply, "trained", weights, fmt="dtu", threads=threads,
-                                                     extra=["--voxel-size", "1.0"]), ply, log)
+    rep = V.run_reconstruction(_command(path, ply, "trained", weights, settings or run_settings(), threads,
+                                        extra=["--voxel-size", "1.0"], fmt="dtu"), ply, log)
     res = {"report": {k: rep.get(k) for k in ("points", "seconds", "error")}}
     if "error" in rep:
         return res
@@ -312,12 +348,14 @@ def format_real(real: dict) -> str:
 
 def score(suite: str, out: str, weights: str | None, split: str = "all", shipped: bool = True,
           baselines: bool = False, real: bool = False, dtu: bool = False, threads: int | None = None,
-          per_kind: int = 2, log=None) -> dict:
-    """Score the suite (see the module docstring); returns the summary (also OUT/summary.json)."""
+          per_kind: int = 2, log=None, settings: dict | None = None) -> dict:
+    """Score the suite (see the module docstring) with `settings` (run_settings(); the
+    defaults when None); returns the summary (also OUT/summary.json)."""
     from surfacenet_addon.io.ply import read_ply
     from surfacenet_addon.network.weights import default_weights_path
 
     log = log or (lambda m: None)
+    settings = settings or run_settings()
     os.makedirs(out, exist_ok=True)
     shipped_path = default_weights_path()
     weights = os.path.abspath(weights) if weights else None
@@ -342,7 +380,7 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
              if os.path.isfile(os.path.join(suite, s["name"], "reference.npy"))]
     missing = [s["name"] for s in suite_spec.suite_scenes(per_kind, split) if s not in specs]
     summary = {"suite": os.path.abspath(suite), "split": split, "methods": {m: w for m, w in methods.items()},
-               "weights_sha256": shas, "params": dict(V.BASE), "threads": threads, "missing_scenes": missing,
+               "weights_sha256": shas, "params": settings, "threads": threads, "missing_scenes": missing,
                "scenes": {}}
     results = {}
     for spec in specs:
@@ -352,7 +390,7 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
         refs = None
         results[name] = {}
         for m, w in methods.items():
-            key = result_key(m, shas[m], job_sha)
+            key = result_key(m, shas[m], job_sha, settings)
             cached = find_cached(out, name, m, key)
             if cached is None:
                 if refs is None:
@@ -362,7 +400,7 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
                 ply = os.path.join(out, name, f"{m}.ply")
                 os.makedirs(os.path.dirname(ply), exist_ok=True)
                 method = "photo-consistency" if m == "photo-consistency" else "trained"
-                rep = V.run_reconstruction(V.reconstruct_command(scene, ply, method, w, threads=threads), ply, log)
+                rep = V.run_reconstruction(_command(scene, ply, method, w, settings, threads), ply, log)
                 metrics = {} if "error" in rep else V.measure(read_ply(ply)[0], refs[0], surface=refs[1])
                 cached = {"key": key, "metrics": V.row_of(metrics, rep),
                           "report": {k: rep.get(k) for k in ("points", "seconds", "wall_s", "device", "precision",
@@ -378,7 +416,7 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
         summary["scenes"][name] = {"kind": spec["kind"], "split": spec["split"], "methods": results[name]}
         V._write(summary, out)
     summary["halves"] = summarise(results, specs, list(methods))
-    text = [format_summary(results, specs, list(methods))]
+    text = [format_summary(results, specs, list(methods), settings)]
     if missing:
         text.append(f"not rendered yet (left out): {', '.join(missing)}")
     if real or dtu:
@@ -386,13 +424,14 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
         summary["real"] = {}
         if real:
             summary["real"]["dino"] = middlebury_check(os.path.join(DATA, "middlebury_dinoSparseRing", "dinoSR_par.txt"),
-                                                       out, w, threads, log)
+                                                       out, w, threads, log, settings=settings)
             summary["real"]["temple"] = middlebury_check(
-                os.path.join(DATA, "middlebury_templeSparseRing", "templeSR_par.txt"), out, w, threads, log)
+                os.path.join(DATA, "middlebury_templeSparseRing", "templeSR_par.txt"), out, w, threads, log,
+                settings=settings)
             summary["real"]["lego"] = V.nerf_check(os.path.join(DATA, "nerf_synthetic_lego"), out, w, threads=threads,
-                                                   log=log)
+                                                   log=log, settings=settings)
         if dtu:
-            summary["real"]["dtu_scan9"] = dtu_picture(out, w, threads, log)
+            summary["real"]["dtu_scan9"] = dtu_picture(out, w, threads, log, settings=settings)
         text.append(format_real(summary["real"]))
     summary["table"] = "\n\n".join(text)
     V._write(summary, out)
@@ -416,6 +455,11 @@ def main(argv=None) -> int:
     p.add_argument("--real", action="store_true", help="also dino, temple and lego (tens of minutes on 2 cores)")
     p.add_argument("--dtu", action="store_true", help="also reconstruct DTU scan 9 and render its picture")
     p.add_argument("--threads", type=int, default=None, help="torch threads per run (default: all cores)")
+    p.add_argument("--tau", type=float, help=f"τ of every run (default {V.BASE['tau']}, the product's)")
+    p.add_argument("--gamma", type=float, help=f"γ of every run (default {V.BASE['gamma']})")
+    p.add_argument("--nv", type=int, help=f"N_v of every run (default {V.BASE['nv']})")
+    p.add_argument("--cli", default="", metavar="OPTIONS",
+                   help='further reconstruct options for every run, written with = (--cli="--first-pass-nv 2"); part of the cache key')
     a = p.parse_args(argv)
     if a.weights and not os.path.isfile(a.weights):
         print(f"error: weights file not found: {a.weights}", file=sys.stderr)
@@ -435,7 +479,8 @@ def main(argv=None) -> int:
         return 2
     t0 = time.perf_counter()
     summary = score(a.suite, os.path.abspath(a.out), a.weights, a.split, not a.no_shipped, a.baselines, a.real, a.dtu,
-                    a.threads, a.per_kind, log=lambda m: print(m, file=sys.stderr, flush=True))
+                    a.threads, a.per_kind, log=lambda m: print(m, file=sys.stderr, flush=True),
+                    settings=run_settings(a.tau, a.gamma, a.nv, a.cli.split()))
     print(summary["table"])
     print(f"\n{len(summary['scenes'])} scenes in {time.perf_counter() - t0:.0f} s; wrote "
           f"{os.path.join(a.out, 'summary.json')}", file=sys.stderr)

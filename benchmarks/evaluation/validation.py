@@ -5,7 +5,7 @@
 
 For every scene folder made by benchmarks/cycles_scenes.py (job.json + reference.npy) it
 reconstructs, through the CLI (`python -m surfacenet_addon reconstruct job.json --format
-json`), at τ = 0.7, γ = 0.8, N_v = 5, s = 32 with
+json`), with the product's defaults (BASE: run_config.Params' τ, γ, N_v; s = 32) by
     trained             the given weights (default: the shipped ones),
     untrained           a randomly initialised network of the same width (seed 0),
     photo-consistency   the classical baseline (`--method photo-consistency`),
@@ -44,6 +44,8 @@ import time
 
 import numpy as np
 
+from surfacenet_addon.run_config import Params, RunConfig
+
 #: The repository root (the extension's package folder).
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -71,7 +73,8 @@ TAUS = (0.5, 0.7, 0.9)
 GAMMAS = (0.0, 0.5, 0.8, 1.0)
 BETAS = (0.0, 3.0, 6.0, 9.0)
 NVS = (1, 3, 5)
-BASE = {"tau": 0.7, "gamma": 0.8, "nv": 5, "cube_size": 32}
+#: The settings every scoring runs with unless told otherwise: the product's defaults.
+BASE = {"tau": Params.tau, "gamma": Params.gamma, "nv": Params.nv, "cube_size": RunConfig.cube_size}
 #: Columns of every table: (key in a result row, header, format).
 COLUMNS = (
     ("accuracy_mean_vox", "acc mean", "{:8.3f}"),
@@ -100,7 +103,8 @@ def find_scenes(root: str) -> list[str]:
 
 
 def reconstruct_command(dataset: str, out_ply: str, method: str = "trained", weights: str | None = None,
-                        fmt: str = "json", tau: float = 0.7, gamma: float = 0.8, nv: int = 5, cube_size: int = 32,
+                        fmt: str = "json", tau: float = BASE["tau"], gamma: float = BASE["gamma"],
+                        nv: int = BASE["nv"], cube_size: int = BASE["cube_size"],
                         beta: float | None = None, threads: int | None = None, device: str = "auto",
                         extra: list[str] | None = None) -> list[str]:
     """The CLI call that reconstructs `dataset` into out_ply (cache .npz and .report.json beside it).
@@ -324,7 +328,7 @@ def setting_label(s: dict) -> str:
     return f"τ={s['tau']:g} γ={s['gamma']:g}"
 
 
-def ablate_cache(cache_path: str, ref: Reference, settings: list[dict], nv: int = 5,
+def ablate_cache(cache_path: str, ref: Reference, settings: list[dict], nv: int = BASE["nv"],
                  surface: Reference | None = None) -> list[dict]:
     """Re-threshold one run's result cache for every setting (no network) and measure each
     (accuracy against `surface` when given, see measure)."""
@@ -407,9 +411,11 @@ def evenly_spaced(names: list[str], k: int) -> list[str]:
 
 
 def nerf_check(path: str, out_dir: str, weights: str | None, n_views: int = 30, grid: int = 160,
-               threads: int | None = None, device: str = "auto", log=None, method: str = "trained") -> dict:
+               threads: int | None = None, device: str = "auto", log=None, method: str = "trained",
+               settings: dict | None = None) -> dict:
     """Reconstruct the NeRF scene from n_views views (with `method`, trained or one of
-    VARIANTS) and measure its silhouette fraction."""
+    VARIANTS; settings: τ, γ, N_v, cube_size and further CLI "args", BASE where left out) and
+    measure its silhouette fraction."""
     from surfacenet_addon.io.datasets import load_dataset
     from surfacenet_addon.io.images import load_image_with_alpha
     from surfacenet_addon.io.ply import read_ply
@@ -430,9 +436,11 @@ def nerf_check(path: str, out_dir: str, weights: str | None, n_views: int = 30, 
     views = evenly_spaced([c.name for c in cams], n_views)
     out_ply = os.path.join(out_dir, "nerf", f"lego_{method}.ply")
     os.makedirs(os.path.dirname(out_ply), exist_ok=True)
+    s = dict(BASE, **(settings or {}))
     cmd = reconstruct_command(path, out_ply, method, weights, fmt="nerf", threads=threads, device=device,
+                              tau=s["tau"], gamma=s["gamma"], nv=s["nv"], cube_size=s["cube_size"],
                               extra=["--views", ",".join(views), "--bbox", *map(repr, bbox.tolist()),
-                                     "--voxel-size", repr(voxel)])
+                                     "--voxel-size", repr(voxel), *s.get("args", [])])
     report = run_reconstruction(cmd, out_ply, log)
     res = {"dataset": path, "views_used": views, "bbox": bbox.tolist(), "voxel_size": voxel,
            "report": {k: report.get(k) for k in ("points", "seconds", "wall_s", "device", "precision", "error")}}

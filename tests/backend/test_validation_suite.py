@@ -10,6 +10,7 @@ import pytest
 from benchmarks.evaluation import suite_scoring as S
 from benchmarks.evaluation import suite_spec as SPEC
 from benchmarks.evaluation import validation as V
+from surfacenet_addon.run_config import RunConfig
 
 
 def _plane(x0, x1, y0, y1, z=0.0, step=0.01):
@@ -122,6 +123,22 @@ def test_cached_results_are_found_by_key_here_or_in_a_sibling(tmp_path):
     assert S.find_cached(str(out), "floating_dev0", "shipped", S.result_key("shipped", "abc", "job2")) is None
     assert S.find_cached(str(out), "floating_dev0", "weights", S.result_key("weights", "def", "job1")) is None
     assert S.result_key("photo-consistency", "abc", "j")["weights_sha256"] is None
+    # other settings are another result, and so is another first run of the visibility pass
+    assert S.find_cached(str(out), "floating_dev0", "shipped",
+                         S.result_key("shipped", "abc", "job1", S.run_settings(tau=0.55))) is None
+    assert S.result_key("shipped", "abc", "job1", S.run_settings(args=[])) == key
+    assert S.run_settings(nv=5)["first_pass_nv"] == min(RunConfig.first_pass_nv or 5, 5)
+    assert S.run_settings(nv=5, args=["--first-pass-nv", "4"])["first_pass_nv"] == 4
+    assert S.run_settings(args=["--no-visibility-pass"])["first_pass_nv"] is None
+
+
+def test_run_settings_reach_the_command_and_the_table_title():
+    s = S.run_settings(tau=0.55, nv=3, args=["--first-pass-nv", "2"])
+    assert s["gamma"] == V.BASE["gamma"] and s["tau"] == 0.55
+    cmd = S._command("scene", "out.ply", "trained", "w.pt", s, threads=1)
+    assert cmd[cmd.index("--tau") + 1] == "0.55" and cmd[cmd.index("--nv") + 1] == "3"
+    assert cmd[-2:] == ["--first-pass-nv", "2"]
+    assert S.settings_label(s) == f"τ 0.55, γ {V.BASE['gamma']:g}, N_v 3 (first run 2), s 32, --first-pass-nv 2"
 
 
 def test_dark_backdrop_masks_keep_the_object_and_drop_specks():
