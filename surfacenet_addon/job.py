@@ -11,7 +11,7 @@ job.json (version 2; version 1 files, without the fields marked *, still load):
      "bbox": [x0, y0, z0, x1, y1, z1], "voxel_size": v, "views": null | [names],
      "outputs": {"ply": "points.ply", "cache": "result.npz", "report": "report.json"},
      the RunConfig:
-     "tau": 0.7, "gamma": 0.8, "beta": null | 6.0, "nv": 5, "adaptive_iterations"*: 8,
+     "tau": 0.6, "gamma": 0.6, "beta": null | 6.0, "nv": 5, "adaptive_iterations"*: 8,
      "subvoxel": true, "cube_size": 32, "device": "auto", "precision"*: "auto",
      "threads"*: null, "weights": null | path, "view_pair_weights"*: null | path,
      "method"*: "surfacenet", "pairs"*: "learned", "fusion"*: "learned", "rejection"*: true,

@@ -45,9 +45,12 @@ def setting(default, help: str, kind=None, choices=None, serialised: bool = True
 class Params:
     """Post-processing parameters: all of them can change without re-running the network."""
 
-    tau: float = setting(0.7, "probability threshold τ, in (0, 1)")
+    # τ and γ were chosen on the validation suite's dev half (docs/MODEL_CARD.md, "Defaults"):
+    # F@1 voxel 0.573 at the old τ 0.7, γ 0.8 (chosen on three small Cycles scenes) against 0.660
+    # here, on its 12 scenes.
+    tau: float = setting(0.6, "probability threshold τ, in (0, 1)")
     """Probability threshold τ (used when beta is None)."""
-    gamma: float = setting(0.8, "ray-pooling vote ratio γ, in [0, 1] (0: no thinning)")
+    gamma: float = setting(0.6, "ray-pooling vote ratio γ, in [0, 1] (0: no thinning)")
     """Ray-pooling vote ratio γ in [0, 1]; 0 disables thinning."""
     beta: float | None = setting(None, "adaptive threshold trade-off β ≥ 0 (enables it)", kind=float)
     """Adaptive-threshold trade-off β; None means the constant threshold τ."""

@@ -21,7 +21,7 @@ from surfacenet_addon.geometry.camera import Camera
 from surfacenet_addon.errors import InputError
 from surfacenet_addon.events import decode
 from surfacenet_addon.io.image_intrinsics import fit_intrinsics
-from surfacenet_addon.job import job_from_json
+from surfacenet_addon.job import Params, job_from_json
 from surfacenet_addon.run_estimate import describe, network_seconds
 
 pytestmark = pytest.mark.slow  # signals and faults at each stage of real CLI and worker runs (about 2 minutes)
@@ -210,7 +210,7 @@ def test_help_shows_defaults_units_and_text_for_every_option():
         missing = [a.dest for a in subs[name]._actions if not a.help]
         assert not missing, f"{name}: options without help text: {missing}"
     text = " ".join(cli("reconstruct", "--help").stdout.split())
-    assert "probability threshold τ, in (0, 1) (default: 0.7)" in text and "(default: 32)" in text
+    assert f"probability threshold τ, in (0, 1) (default: {Params.tau:g})" in text and "(default: 32)" in text
     assert "min and max corners, in the dataset's world units" in text and "CPU threads" in text
     text = " ".join(cli("merge", "--help").stdout.split())
     assert "output PLY (missing folders are created) (default: points.ply)" in text

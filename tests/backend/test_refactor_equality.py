@@ -3,7 +3,8 @@
 `tests/data/refactor_reference.npz` was recorded by this file's `--record` with the code of
 commit 2574289 (before the package was split into stage folders): a small generated scene
 reconstructed by the CLI with the shipped weights in fp32 on one thread, (a) with the
-defaults (visibility pass, sub-voxel points, mesh), (b) one run on 3 pairs at τ 0.6, and
+defaults of then (visibility pass, sub-voxel points, mesh; τ 0.7 and γ 0.8, now given on
+the command line), (b) one run on 3 pairs at τ 0.6 (γ 0.8), and
 (c) (a)'s cache re-thresholded by `merge` (τ 0.5, γ 0.6, adaptive β). A refactor must give
 these outputs again. fp32 kernels differ in their last bits between CPU kinds, so a point
 may move by float noise or a voxel on a threshold may flip; the test allows that and no
@@ -21,8 +22,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 REFERENCE = os.path.join(ROOT, "tests", "data", "refactor_reference.npz")
 
 CASES = {
-    "default": ["reconstruct", "{scene}", "--out", "{out}/default.ply", "--mesh", "{out}/default_mesh.ply"],
-    "one_run": ["reconstruct", "{scene}", "--no-visibility-pass", "--nv", "3", "--tau", "0.6",
+    # the defaults of then; τ and γ have changed since, so they are written out
+    "default": ["reconstruct", "{scene}", "--tau", "0.7", "--gamma", "0.8",
+                "--out", "{out}/default.ply", "--mesh", "{out}/default_mesh.ply"],
+    "one_run": ["reconstruct", "{scene}", "--no-visibility-pass", "--nv", "3", "--tau", "0.6", "--gamma", "0.8",
                 "--out", "{out}/one_run.ply"],
     "merge": ["merge", "{out}/default.npz", "--tau", "0.5", "--gamma", "0.6", "--adaptive",
               "--out", "{out}/merge.ply"],

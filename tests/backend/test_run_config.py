@@ -49,8 +49,8 @@ def test_a_version_1_job_file_loads_with_the_defaults(tmp_path):
     old.update({"version": 1, "cube_size": 32, "tau": 0.6, "gamma": 0.8, "beta": None, "nv": 4, "subvoxel": True,
                 "device": "cpu", "weights": None, "visibility_pass": False, "skip_empty": False, "up": "auto"})
     job = job_from_json(old, str(tmp_path))
-    assert job.params == Params(tau=0.6, nv=4)
-    assert job.config == RunConfig(params=Params(tau=0.6, nv=4), device="cpu", visibility_pass=False)
+    assert job.params == Params(tau=0.6, gamma=0.8, nv=4)
+    assert job.config == RunConfig(params=Params(tau=0.6, gamma=0.8, nv=4), device="cpu", visibility_pass=False)
     assert job.to_json()["version"] == 2  # written again in the current form
 
 

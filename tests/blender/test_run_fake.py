@@ -41,7 +41,7 @@ def test_result_object(fake_result, addon):
     assert obj.name.startswith("SurfaceNet_")
     n = len(obj.data.vertices)
     assert n > 10 and n == obj.surfacenet.point_count
-    assert n == _expected_count(addon, path, tau=0.7, gamma=0.8, nv=2)  # the cache holds 2 pairs
+    assert n == _expected_count(addon, path, nv=2)  # the default τ, γ; the cache holds 2 pairs
     col = obj.data.color_attributes["Col"]
     assert (col.domain, col.data_type) == ("POINT", "BYTE_COLOR")
     mod = obj.modifiers["SurfaceNet Points"]
