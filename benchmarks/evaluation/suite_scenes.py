@@ -1,6 +1,6 @@
 """Render the validation suite: Blender scenes of six kinds, each in a dev and a test half.
 
-    .venv/bin/python benchmarks/suite_render.py [--out runs/suite] [--per-kind 2]
+    .venv/bin/python benchmarks/suite_render.py [--out runs/suite] [--per-kind 4]
         [--split all|dev|test] [--kinds floating,facade,...] [--grid 52] [--samples 16]
         [--threads 2] [--force]
 
@@ -466,7 +466,8 @@ def build_suite_scene(out_dir: str, spec: dict, grid: int = GRID, samples: int =
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=DEFAULT_OUT, help="suite folder (default: runs/suite)")
-    p.add_argument("--per-kind", type=int, default=2, help="variants per kind (even: dev, odd: test)")
+    p.add_argument("--per-kind", type=int, default=suite_spec.PER_KIND,
+                   help=f"variants per kind (even: dev, odd: test; default {suite_spec.PER_KIND})")
     p.add_argument("--split", choices=["all", "dev", "test"], default="all")
     p.add_argument("--kinds", default=",".join(suite_spec.KINDS), help="comma-separated kinds")
     p.add_argument("--grid", type=int, default=GRID, help="voxels along the volume's longest side")

@@ -348,7 +348,7 @@ def format_real(real: dict) -> str:
 
 def score(suite: str, out: str, weights: str | None, split: str = "all", shipped: bool = True,
           baselines: bool = False, real: bool = False, dtu: bool = False, threads: int | None = None,
-          per_kind: int = 2, log=None, settings: dict | None = None) -> dict:
+          per_kind: int = suite_spec.PER_KIND, log=None, settings: dict | None = None) -> dict:
     """Score the suite (see the module docstring) with `settings` (run_settings(); the
     defaults when None); returns the summary (also OUT/summary.json)."""
     from surfacenet_addon.io.ply import read_ply
@@ -448,7 +448,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="score folder, e.g. runs/suite_scores/NAME (results cached there)")
     p.add_argument("--suite", default=DEFAULT_SUITE, help="the rendered suite (default: runs/suite)")
     p.add_argument("--split", choices=["dev", "test", "all"], default="all")
-    p.add_argument("--per-kind", type=int, default=2, help="variants per kind the suite was rendered with")
+    p.add_argument("--per-kind", type=int, default=suite_spec.PER_KIND,
+                   help=f"variants per kind the suite was rendered with (default {suite_spec.PER_KIND})")
     p.add_argument("--no-shipped", action="store_true",
                    help="leave out the shipped weights' rows (with --baselines alone: only the baselines)")
     p.add_argument("--baselines", action="store_true", help="also the untrained network and photo-consistency")

@@ -4,11 +4,13 @@ Pure Python (no bpy, no numpy), shared by benchmarks/suite_render.py (Blender) a
 benchmarks/suite_score.py (the backend), so both agree on every scene's name, kind, split
 and random stream.
 
-Every kind has `per_kind` variants (default 2); variant v goes to the dev half when v is even
-and to the test half when it is odd, so each kind is in both halves and the halves never share
-a scene. Scene (kind, v) draws everything from numpy's default_rng([SUITE_SEED, kind number,
-v]): a three-number seed, which a two-number training seed ([seed, i]) never equals, and the
-kinds themselves are built only here (the training generator has its own families).
+Every kind has `per_kind` variants (default PER_KIND = 4, two per kind in each half: with one
+scene per kind and half the halves were 0.16 F apart); variant v goes to the dev half when v
+is even and to the test half when it is odd, so each kind is in both halves and the halves
+never share a scene. Scene (kind, v) draws everything from numpy's
+default_rng([SUITE_SEED, kind number, v]): a three-number seed, which a two-number training
+seed ([seed, i]) never equals, and the kinds themselves are built only here (the training
+generator has its own families).
 """
 from __future__ import annotations
 
@@ -17,6 +19,8 @@ SUITE_SEED = 160_017
 #: Scene kinds, in the order they are numbered (the number is part of each scene's seed).
 KINDS = ("floating", "facade", "tabletop", "low_texture", "clutter", "sparse")
 SPLITS = ("dev", "test")
+#: Variants per kind by default (24 scenes; the first twelve are those of per_kind 2).
+PER_KIND = 4
 #: What each kind stands for (the docs' table uses these words).
 DESCRIPTIONS = {
     "floating": "one smooth, softly textured object floating in the air, rings of views at constant elevation",
@@ -43,7 +47,7 @@ def scene_name(kind: str, variant: int) -> str:
     return f"{kind}_{split_of(variant)}{variant // 2}"
 
 
-def suite_scenes(per_kind: int = 2, split: str = "all", kinds=KINDS) -> list[dict]:
+def suite_scenes(per_kind: int = PER_KIND, split: str = "all", kinds=KINDS) -> list[dict]:
     """The suite's scenes as dicts {name, kind, kind_id, variant, split, seed}, kind by kind.
 
     split: "dev", "test" or "all"; seed: the list default_rng takes for the scene.

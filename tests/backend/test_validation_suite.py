@@ -22,9 +22,9 @@ def _plane(x0, x1, y0, y1, z=0.0, step=0.01):
 
 
 def test_split_is_deterministic_disjoint_and_covers_every_kind():
-    a, b = SPEC.suite_scenes(), SPEC.suite_scenes()
-    assert a == b and len(a) == 12
-    dev, test = SPEC.suite_scenes(split="dev"), SPEC.suite_scenes(split="test")
+    a, b = SPEC.suite_scenes(per_kind=2), SPEC.suite_scenes(per_kind=2)
+    assert a == b and len(a) == 12 and len(SPEC.suite_scenes()) == 6 * SPEC.PER_KIND
+    dev, test = SPEC.suite_scenes(2, split="dev"), SPEC.suite_scenes(2, split="test")
     names_dev, names_test = {s["name"] for s in dev}, {s["name"] for s in test}
     assert not names_dev & names_test and names_dev | names_test == {s["name"] for s in a}
     assert not {tuple(s["seed"]) for s in dev} & {tuple(s["seed"]) for s in test}
