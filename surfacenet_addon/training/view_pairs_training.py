@@ -591,11 +591,12 @@ def learned_weights(r_net, temperature: float | None = None):
 TEMPERATURES = (1.0, 1.5, 2.0, 3.0, 4.0)
 
 
-def calibrate_temperature(r_net, data, nv: int = 5, temperatures=TEMPERATURES) -> tuple[float, dict]:
+def calibrate_temperature(r_net, data, nv: int = 5, temperatures=TEMPERATURES,
+                          tau: float = Params.tau) -> tuple[float, dict]:
     """The softmax temperature (of `temperatures`) whose fusion of nv pairs gives the best
-    fused_f on data, and F for each. r's ranking does not depend on it, only how evenly
+    fused_f at τ on data, and F for each. r's ranking does not depend on it, only how evenly
     the chosen pairs are averaged."""
-    f = {t: fused_f(data, learned_weights(r_net, t), nv) for t in temperatures}
+    f = {t: fused_f(data, learned_weights(r_net, t), nv, tau) for t in temperatures}
     best = max(temperatures, key=lambda t: (f[t], -abs(t - 1.0)))
     return best, {str(t): v for t, v in f.items()}
 

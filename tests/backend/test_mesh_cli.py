@@ -18,7 +18,7 @@ def test_merge_writes_the_mesh_and_refuses_a_shared_path(tmp_path, capsys):
     out, mesh = tmp_path / "out" / "points.ply", tmp_path / "out" / "mesh.ply"
     assert cli.main(["merge", part, "--out", str(out), "--mesh", str(mesh), "--gamma", "0"]) == 0
     verts, cols, _ = read_ply(str(mesh))
-    want = surface_mesh(_sphere_cache(), Params(tau=0.7, gamma=0.0, nv=1))
+    want = surface_mesh(_sphere_cache(), Params(gamma=0.0, nv=1))  # merge's default τ
     assert np.allclose(verts, want.vertices, atol=1e-5) and np.array_equal(cols, want.colors)
     assert "triangles" in capsys.readouterr().err
     assert cli.main(["merge", part, "--out", str(out), "--mesh", str(out), "--gamma", "0"]) == 2

@@ -403,7 +403,10 @@ def test_calibrated_temperature_follows_whether_the_top_pair_can_be_trusted():
         net.hidden.weight[:, 1] = -10.0
         net.hidden.bias.fill_(5.0)
         net.out.weight.fill_(0.1)
-    t_wrong, f_wrong = calibrate_temperature(net, _cubes_with_a_dominant_pair(net, 6, top_is_right=False), nv=5)
+    # the cubes' probabilities (surface 0.8, free space 0.2, ghosts 0.95) are built for τ 0.7
+    t_wrong, f_wrong = calibrate_temperature(net, _cubes_with_a_dominant_pair(net, 6, top_is_right=False), nv=5,
+                                             tau=0.7)
     assert t_wrong > 1.0 and f_wrong[str(t_wrong)] > f_wrong["1.0"] + 0.05
-    t_right, f_right = calibrate_temperature(net, _cubes_with_a_dominant_pair(net, 6, top_is_right=True), nv=5)
+    t_right, f_right = calibrate_temperature(net, _cubes_with_a_dominant_pair(net, 6, top_is_right=True), nv=5,
+                                             tau=0.7)
     assert t_right == 1.0 and f_right["1.0"] > f_right["4.0"]
