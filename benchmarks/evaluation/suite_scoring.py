@@ -48,6 +48,7 @@ import numpy as np
 
 from benchmarks.evaluation import suite_spec
 from benchmarks.evaluation import validation as V
+from surfacenet_addon.run_config import RunConfig
 
 ROOT = V.ROOT
 BENCHMARKS = os.path.join(ROOT, "benchmarks")
@@ -83,13 +84,17 @@ def run_settings(tau: float | None = None, gamma: float | None = None, nv: int |
     """The settings every reconstruction of a scoring runs with (and its results' cache key):
     the product's defaults (validation.BASE) where not given, the visibility pass's first-run
     pairs (the CLI's default, or what `args` say), and `args`, further CLI options (e.g.
-    ["--first-pass-nv", "2"]), left out when there are none."""
-    from surfacenet_addon.run_config import RunConfig
-
+    ["--first-pass-nv", "2"]), left out when there are none. ValueError for a --first-pass-nv
+    without a whole number after it."""
     s = dict(V.BASE)
     s.update({k: v for k, v in (("tau", tau), ("gamma", gamma), ("nv", nv)) if v is not None})
     args = list(args or [])
-    first = RunConfig.first_pass_nv if "--first-pass-nv" not in args else int(args[args.index("--first-pass-nv") + 1])
+    first = RunConfig.first_pass_nv
+    if "--first-pass-nv" in args:
+        given = args[args.index("--first-pass-nv") + 1:][:1]
+        if not (given and given[0].isdigit()):
+            raise ValueError(f"--cli: --first-pass-nv needs a number after it, got {' '.join(args)!r}")
+        first = int(given[0])
     s["first_pass_nv"] = None if "--no-visibility-pass" in args else min(first or s["nv"], s["nv"])
     if args:
         s["args"] = args
@@ -268,10 +273,10 @@ BACKDROP_THRESHOLD = {"dino": 40, "temple": 80}
 
 def middlebury_check(par: str, out_dir: str, weights: str | None, threads: int | None, log=None,
                      threshold: int | None = None, settings: dict | None = None) -> dict:
-    """Reconstruct a Middlebury sparse ring at 0.5 mm voxels with the defaults and measure the
-    share of points on the object (inside every view's dark-backdrop silhouette, strictly and
-    within a voxel's footprint). threshold: the backdrop's (default BACKDROP_THRESHOLD by
-    the set's name, else 40)."""
+    """Reconstruct a Middlebury sparse ring at 0.5 mm voxels with `settings` (run_settings;
+    the defaults when None) and measure the share of points on the object (inside every
+    view's dark-backdrop silhouette, strictly and within a voxel's footprint). threshold: the
+    backdrop's (default BACKDROP_THRESHOLD by the set's name, else 40)."""
     from surfacenet_addon.io.datasets import load_dataset
     from surfacenet_addon.io.images import load_image
     from surfacenet_addon.io.ply import read_ply
@@ -302,8 +307,8 @@ def middlebury_check(par: str, out_dir: str, weights: str | None, threads: int |
 
 
 def dtu_picture(out_dir: str, weights: str | None, threads: int | None, log=None, settings: dict | None = None) -> dict:
-    """Reconstruct DTU scan 9 (1 mm voxels, the defaults) and render its picture from the
-    first photo's camera with the Blender venv."""
+    """Reconstruct DTU scan 9 (1 mm voxels, with `settings`: the defaults when None) and
+    render its picture from the first photo's camera with the Blender venv."""
     path = os.path.join(DATA, "dtu_scan9")
     if not os.path.isdir(path):
         return {"skipped": f"{path} not found"}
@@ -478,10 +483,14 @@ def main(argv=None) -> int:
     if a.no_shipped and not a.weights and not a.baselines:
         print("error: nothing to score: give --weights, leave out --no-shipped or add --baselines", file=sys.stderr)
         return 2
+    try:
+        settings = run_settings(a.tau, a.gamma, a.nv, a.cli.split())
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     summary = score(a.suite, os.path.abspath(a.out), a.weights, a.split, not a.no_shipped, a.baselines, a.real, a.dtu,
-                    a.threads, a.per_kind, log=lambda m: print(m, file=sys.stderr, flush=True),
-                    settings=run_settings(a.tau, a.gamma, a.nv, a.cli.split()))
+                    a.threads, a.per_kind, log=lambda m: print(m, file=sys.stderr, flush=True), settings=settings)
     print(summary["table"])
     print(f"\n{len(summary['scenes'])} scenes in {time.perf_counter() - t0:.0f} s; wrote "
           f"{os.path.join(a.out, 'summary.json')}", file=sys.stderr)
