@@ -4,9 +4,9 @@ Pure functions of bpy data; they change nothing in the scene (a packed image is 
 the job folder, never unpacked in the file). Every error is an InputError whose message
 names the camera or object, so the operator and batch mode can show it as it is.
 
-Camera maths (Blender's camera model in the OpenCV convention of docs/ARCHITECTURE.md): with W, H the render size times the
-percentage and pa = pixel_aspect_y / pixel_aspect_x, AUTO fit is HORIZONTAL when
-pixel_aspect_x·W ≥ pixel_aspect_y·H; sensor = sensor_height only for an explicit VERTICAL
+Camera maths (Blender's camera model in the OpenCV convention of docs/ARCHITECTURE.md):
+with W, H the render size times the percentage and pa = pixel_aspect_y / pixel_aspect_x,
+AUTO fit is HORIZONTAL when pixel_aspect_x·W ≥ pixel_aspect_y·H; sensor = sensor_height only for an explicit VERTICAL
 fit; view = W (horizontal) or pa·H (vertical); fx = lens / sensor · view, fy = fx / pa,
 cx = W/2 − shift_x·view, cy = H/2 + shift_y·view/pa. Extrinsics: M = matrix_world without
 scale, R = diag(1, −1, −1) · M₃ₓ₃ᵀ, t = −R · M.translation.

@@ -101,13 +101,6 @@ def run_settings(tau: float | None = None, gamma: float | None = None, nv: int |
     return s
 
 
-def _command(dataset: str, ply: str, method: str, weights: str | None, settings: dict, threads: int | None,
-             extra: list[str] | None = None, **kw) -> list[str]:
-    return V.reconstruct_command(dataset, ply, method, weights, tau=settings["tau"], gamma=settings["gamma"],
-                                 nv=settings["nv"], cube_size=settings["cube_size"], threads=threads,
-                                 extra=list(extra or []) + settings.get("args", []), **kw)
-
-
 def result_key(method: str, weights_sha: str | None, job_sha: str, settings: dict | None = None) -> dict:
     """What a cached result must match to be reused: the method (for a network, its weights'
     hash), the scene's job.json hash and the reconstruction settings (run_settings)."""
@@ -288,8 +281,8 @@ def middlebury_check(par: str, out_dir: str, weights: str | None, threads: int |
     ply = os.path.join(out_dir, "real", f"{name}.ply")
     os.makedirs(os.path.dirname(ply), exist_ok=True)
     voxel = 0.0005
-    cmd = _command(par, ply, "trained", weights, settings or run_settings(), threads,
-                   extra=["--voxel-size", repr(voxel)], fmt="middlebury")
+    cmd = V.settings_command(par, ply, "trained", weights, settings or run_settings(), threads,
+                             extra=["--voxel-size", repr(voxel)], fmt="middlebury")
     rep = V.run_reconstruction(cmd, ply, log)
     res = {"dataset": par, "voxel_size": voxel, "backdrop_threshold": threshold, "report": {k: rep.get(k) for k in ("points", "seconds", "error")}}
     if "error" in rep:
@@ -314,8 +307,9 @@ def dtu_picture(out_dir: str, weights: str | None, threads: int | None, log=None
         return {"skipped": f"{path} not found"}
     ply = os.path.join(out_dir, "real", "dtu_scan9.ply")
     os.makedirs(os.path.dirname(ply), exist_ok=True)
-    rep = V.run_reconstruction(_command(path, ply, "trained", weights, settings or run_settings(), threads,
-                                        extra=["--voxel-size", "1.0"], fmt="dtu"), ply, log)
+    cmd = V.settings_command(path, ply, "trained", weights, settings or run_settings(), threads,
+                             extra=["--voxel-size", "1.0"], fmt="dtu")
+    rep = V.run_reconstruction(cmd, ply, log)
     res = {"report": {k: rep.get(k) for k in ("points", "seconds", "error")}}
     if "error" in rep:
         return res
@@ -405,7 +399,7 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
                 ply = os.path.join(out, name, f"{m}.ply")
                 os.makedirs(os.path.dirname(ply), exist_ok=True)
                 method = "photo-consistency" if m == "photo-consistency" else "trained"
-                rep = V.run_reconstruction(_command(scene, ply, method, w, settings, threads), ply, log)
+                rep = V.run_reconstruction(V.settings_command(scene, ply, method, w, settings, threads), ply, log)
                 metrics = {} if "error" in rep else V.measure(read_ply(ply)[0], refs[0], surface=refs[1])
                 cached = {"key": key, "metrics": V.row_of(metrics, rep),
                           "report": {k: rep.get(k) for k in ("points", "seconds", "wall_s", "device", "precision",
@@ -465,7 +459,8 @@ def main(argv=None) -> int:
     p.add_argument("--gamma", type=float, help=f"γ of every run (default {V.BASE['gamma']})")
     p.add_argument("--nv", type=int, help=f"N_v of every run (default {V.BASE['nv']})")
     p.add_argument("--cli", default="", metavar="OPTIONS",
-                   help='further reconstruct options for every run, written with = (--cli="--first-pass-nv 2"); part of the cache key')
+                   help='further reconstruct options for every run, written with = '
+                        '(--cli="--first-pass-nv 2"); part of the cache key')
     a = p.parse_args(argv)
     if a.weights and not os.path.isfile(a.weights):
         print(f"error: weights file not found: {a.weights}", file=sys.stderr)

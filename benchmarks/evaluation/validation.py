@@ -129,6 +129,16 @@ def reconstruct_command(dataset: str, out_ply: str, method: str = "trained", wei
     return cmd + list(extra or [])
 
 
+def settings_command(dataset: str, out_ply: str, method: str, weights: str | None, settings: dict | None,
+                     threads: int | None = None, extra: list[str] | None = None, **kw) -> list[str]:
+    """reconstruct_command with `settings`: τ, γ, N_v, cube_size (BASE where left out) and
+    "args", further CLI options appended after `extra`."""
+    s = dict(BASE, **(settings or {}))
+    return reconstruct_command(dataset, out_ply, method, weights, tau=s["tau"], gamma=s["gamma"], nv=s["nv"],
+                               cube_size=s["cube_size"], threads=threads,
+                               extra=list(extra or []) + list(s.get("args", [])), **kw)
+
+
 def run_reconstruction(cmd: list[str], out_ply: str, log=None) -> dict:
     """Run a reconstruct command; returns its report (with "wall_s"), or {"error": message}."""
     log = log or (lambda m: None)
@@ -436,11 +446,9 @@ def nerf_check(path: str, out_dir: str, weights: str | None, n_views: int = 30, 
     views = evenly_spaced([c.name for c in cams], n_views)
     out_ply = os.path.join(out_dir, "nerf", f"lego_{method}.ply")
     os.makedirs(os.path.dirname(out_ply), exist_ok=True)
-    s = dict(BASE, **(settings or {}))
-    cmd = reconstruct_command(path, out_ply, method, weights, fmt="nerf", threads=threads, device=device,
-                              tau=s["tau"], gamma=s["gamma"], nv=s["nv"], cube_size=s["cube_size"],
-                              extra=["--views", ",".join(views), "--bbox", *map(repr, bbox.tolist()),
-                                     "--voxel-size", repr(voxel), *s.get("args", [])])
+    cmd = settings_command(path, out_ply, method, weights, settings, threads, fmt="nerf", device=device,
+                           extra=["--views", ",".join(views), "--bbox", *map(repr, bbox.tolist()),
+                                  "--voxel-size", repr(voxel)])
     report = run_reconstruction(cmd, out_ply, log)
     res = {"dataset": path, "views_used": views, "bbox": bbox.tolist(), "voxel_size": voxel,
            "report": {k: report.get(k) for k in ("points", "seconds", "wall_s", "device", "precision", "error")}}

@@ -137,7 +137,7 @@ def test_cached_results_are_found_by_key_here_or_in_a_sibling(tmp_path):
 def test_run_settings_reach_the_command_and_the_table_title():
     s = S.run_settings(tau=0.55, nv=3, args=["--first-pass-nv", "2"])
     assert s["gamma"] == V.BASE["gamma"] and s["tau"] == 0.55
-    cmd = S._command("scene", "out.ply", "trained", "w.pt", s, threads=1)
+    cmd = V.settings_command("scene", "out.ply", "trained", "w.pt", s, threads=1)
     assert cmd[cmd.index("--tau") + 1] == "0.55" and cmd[cmd.index("--nv") + 1] == "3"
     assert cmd[-2:] == ["--first-pass-nv", "2"]
     assert S.settings_label(s) == f"τ 0.55, γ {V.BASE['gamma']:g}, N_v 3 (first run 2), s 32, --first-pass-nv 2"
