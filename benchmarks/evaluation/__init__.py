@@ -4,6 +4,7 @@ validation      DTU-style measures (Reference, measure), tables, ablation, silho
                 the validation run over the Cycles scenes (numpy, scipy; backend venv)
 suite_spec      the validation suite's kinds, seeds and dev/test split (pure Python)
 suite_scoring   scoring weights and baselines on the suite, its result cache (backend venv)
+rethreshold_sweep  τ × γ re-thresholding of a scoring's result caches, no network (backend venv)
 cycles_scenes   the Cycles validation scenes and their ground truth (bpy)
 suite_scenes    the suite's scene builders (bpy)
 

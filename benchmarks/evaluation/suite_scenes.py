@@ -1,4 +1,4 @@
-"""Render the validation suite: Blender scenes of six kinds, each in a dev and a test half.
+"""Render the validation suite: Blender scenes of seven kinds, each in a dev and a test half.
 
     .venv/bin/python benchmarks/suite_render.py [--out runs/suite] [--per-kind 4]
         [--split all|dev|test] [--kinds floating,facade,...] [--grid 52] [--samples 16]
@@ -6,7 +6,8 @@
 
 The kinds, seeds and split are benchmarks/suite_spec.py's (pure Python): floating object on
 rings of constant elevation, front-only facade, photo-textured tabletop with thin parts,
-low-texture smooth objects, occluding clutter, a sparse rig (8-12 views). Each scene is
+low-texture smooth objects, occluding clutter, a sparse rig (8-12 views), one object on a
+dark backdrop in a loose volume (studio). Each scene is
 built with Blender meshes and materials (procedural textures, and photographs that the
 scikit-image wheel ships in skimage/data: suite_spec.PHOTOS only), rendered by Cycles on the
 CPU, and written as benchmarks/cycles_scenes.py writes its scenes:
@@ -383,8 +384,32 @@ def build_sparse(rng) -> dict:
             "info": {"objects": infos, "ground": ginfo, "rig": {"kind": f"sparse {rig}"}}}
 
 
+def build_studio(rng) -> dict:
+    """One object against a dark backdrop in a loose volume, as photos taken on a turntable
+    are given (Middlebury's dino and temple): a box with a margin of free space on every
+    side, whose backdrop is as dark as the objects' shadows, so points invented in free space
+    cost precision here as they do on real photos."""
+    kind = str(rng.choice(["suzanne", "displaced_cube", "torus", "ico_sphere", "cone"]))
+    obj, info = CS.add_shape(kind, 0.5, rng)
+    obj.name = f"Studio_{kind}"
+    obj.location.z += float(rng.uniform(0.8, 1.2))
+    obj.rotation_euler = (float(rng.uniform(-0.4, 0.4)), float(rng.uniform(-0.4, 0.4)), float(rng.uniform(0, 2 * math.pi)))
+    if rng.random() < 0.5:
+        info["material"] = _assign(obj, photo_material(obj.name, rng))
+    else:
+        info["material"] = _assign(obj, soft_material(obj.name, rng, contrast=float(rng.uniform(0.1, 0.3))))
+    n = int(rng.integers(12, 17))
+    elevations = [float(rng.uniform(15, 45))] if rng.random() < 0.5 else [float(rng.uniform(10, 25)),
+                                                                           float(rng.uniform(35, 55))]
+    margin = [float(m) for m in rng.uniform(0.1, 0.5, size=6)]  # lo x y z, hi x y z: × the object's longest side
+    return {"frame": [obj], "others": [], "floor": None, "dirs": ring_directions(n, elevations, rng), "margin": margin,
+            "info": {"objects": [info], "rig": {"kind": "rings", "elevations_deg": [round(e, 1) for e in elevations]},
+                     "margin": [round(m, 3) for m in margin], "backdrop": True}}
+
+
 BUILDERS = {"floating": build_floating, "facade": build_facade, "tabletop": build_tabletop,
-            "low_texture": build_low_texture, "clutter": build_clutter, "sparse": build_sparse}
+            "low_texture": build_low_texture, "clutter": build_clutter, "sparse": build_sparse,
+            "studio": build_studio}
 assert set(BUILDERS) == set(suite_spec.KINDS)
 
 
@@ -408,6 +433,17 @@ def build_suite_scene(out_dir: str, spec: dict, grid: int = GRID, samples: int =
     if built["info"].get("world_only"):  # a floating object: a flat world behind it, no shadow catcher
         bg = next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND")
         bg.inputs["Color"].default_value = CS._colour(rng, value=float(rng.uniform(0.3, 0.8)))
+    if built["info"].get("backdrop"):  # a dark backdrop: no world light; a fill lamp opposite the sun
+        bg = next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND")
+        bg.inputs["Color"].default_value = CS._colour(rng, value=float(rng.uniform(0.0, 0.008)))  # linear: ≤ 10 % grey in sRGB
+        bg.inputs["Strength"].default_value = 1.0
+        fill = bpy.data.objects.new("Fill", bpy.data.lights.new("Fill", "SUN"))
+        fill.data.energy = float(rng.uniform(0.8, 1.6))
+        fill.data.use_shadow = False
+        fill.rotation_euler = (math.radians(float(rng.uniform(50, 70))), 0,
+                               math.radians(info_lights["sun_azimuth"] + 180 + float(rng.uniform(-40, 40))))
+        scene.collection.objects.link(fill)
+        info_lights["fill_energy"] = round(fill.data.energy, 3)
     bpy.context.view_layer.update()
     dg = bpy.context.evaluated_depsgraph_get()
 
@@ -416,8 +452,11 @@ def build_suite_scene(out_dir: str, spec: dict, grid: int = GRID, samples: int =
     lo, hi = tris_frame.reshape(-1, 3).min(axis=0), tris_frame.reshape(-1, 3).max(axis=0)
     if built["floor"] is not None:
         lo[2] = built["floor"]
-    pad = 0.04 * float((hi - lo).max())
-    lo, hi = lo - pad, hi + pad
+    extent = float((hi - lo).max())
+    if "margin" in built:  # a loose box: its own margin per side
+        lo, hi = lo - extent * np.asarray(built["margin"][:3]), hi + extent * np.asarray(built["margin"][3:])
+    else:
+        lo, hi = lo - 0.04 * extent, hi + 0.04 * extent
     voxel = float(f"{float((hi - lo).max()) / grid * 1.0005:.4g}")
     bbox = np.concatenate([lo, hi])
 
@@ -451,7 +490,7 @@ def build_suite_scene(out_dir: str, spec: dict, grid: int = GRID, samples: int =
         "grid_shape": [int(math.ceil(float(e) / voxel - 1e-9)) for e in hi - lo],
         "voxel_footprint_px": {"target": round(footprint, 3), "min": round(float(fp.min()), 3),
                                "median": round(float(np.median(fp)), 3), "max": round(float(fp.max()), 3)},
-        **{k: v for k, v in built["info"].items() if k != "world_only"}, "lights": info_lights,
+        **{k: v for k, v in built["info"].items() if k not in ("world_only", "backdrop")}, "lights": info_lights,
         "reference": {"surface_points": int(len(counts)), "seen_by_two": int((counts >= 2).sum()),
                       "seen_by_one": int((counts == 1).sum()), "seen_by_none": int((counts == 0).sum()),
                       "density_per_voxel_face": density},

@@ -3,6 +3,7 @@
     .venv-backend/bin/python benchmarks/suite_score.py --weights W --out runs/suite_scores/NAME
         [--suite runs/suite] [--split dev|test|all] [--baselines] [--no-shipped]
         [--real] [--dtu] [--threads 2] [--tau T] [--gamma G] [--nv N] [--cli="OPTIONS"]
+        [--sweep [--sweep-tau 0.5,0.6 --sweep-gamma 0.6,0.8]]
 
 Every scene of the suite (benchmarks/suite_render.py) in the split is reconstructed through
 the CLI with the product's defaults (validation.BASE: run_config.Params' τ, γ, N_v; s 32,
@@ -26,6 +27,9 @@ folder of OUT (so the shipped weights are reconstructed once for all score folde
 reconstructs the rest. --split dev scores the dev half only (choose on it); report the
 test half.
 
+--sweep then re-thresholds each scored scene's result cache (no network) over a τ × γ grid
+and prints the best settings' mean F per kind (rethreshold_sweep.py; OUT/sweep_METHOD.json).
+
 --real adds the real-photo checks for the given (or shipped) weights: Middlebury dino and
 temple (the share of points on the object: inside every view's silhouette, the photos'
 dark backdrop thresholded, within a voxel's footprint) and NeRF lego (the share inside every
@@ -40,12 +44,14 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import time
 
 import numpy as np
 
+from benchmarks.evaluation import rethreshold_sweep as RS
 from benchmarks.evaluation import suite_spec
 from benchmarks.evaluation import validation as V
 from surfacenet_addon.run_config import RunConfig
@@ -111,7 +117,7 @@ def result_key(method: str, weights_sha: str | None, job_sha: str, settings: dic
 
 def find_cached(out: str, scene: str, label: str, key: dict) -> dict | None:
     """A cached result with this key: OUT/SCENE/LABEL.json first, then any sibling score
-    folder's OUT/../*/SCENE/*.json. None if there is none."""
+    folder's OUT/../*/SCENE/*.json; "path" says which file. None if there is none."""
     own = os.path.join(out, scene, f"{label}.json")
     candidates = [own]
     parent = os.path.dirname(os.path.abspath(out))
@@ -127,7 +133,7 @@ def find_cached(out: str, scene: str, label: str, key: dict) -> dict | None:
         except (OSError, ValueError):
             continue
         if res.get("key") == key and "metrics" in res:
-            return res
+            return dict(res, path=path)
     return None
 
 
@@ -407,9 +413,13 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
                 with open(os.path.join(out, name, f"{m}.json"), "w") as f:
                     json.dump(cached, f, indent=1, default=float)
             elif not os.path.isfile(os.path.join(out, name, f"{m}.json")):
+                # another score folder's result: a copy here, with its cache for --sweep
                 os.makedirs(os.path.join(out, name), exist_ok=True)
+                source_cache = os.path.splitext(cached["path"])[0] + ".npz"
+                if os.path.isfile(source_cache):
+                    shutil.copyfile(source_cache, os.path.join(out, name, f"{m}.npz"))
                 with open(os.path.join(out, name, f"{m}.json"), "w") as f:
-                    json.dump(cached, f, indent=1, default=float)
+                    json.dump({k: v for k, v in cached.items() if k != "path"}, f, indent=1, default=float)
             results[name][m] = cached["metrics"]
             log(format_rows([(name, m, cached["metrics"])], "").splitlines()[-1])
         summary["scenes"][name] = {"kind": spec["kind"], "split": spec["split"], "methods": results[name]}
@@ -461,7 +471,16 @@ def main(argv=None) -> int:
     p.add_argument("--cli", default="", metavar="OPTIONS",
                    help='further reconstruct options for every run, written with = '
                         '(--cli="--first-pass-nv 2"); part of the cache key')
+    p.add_argument("--sweep", action="store_true",
+                   help="then re-threshold every scored scene's cache over a τ × γ grid (no network; "
+                        "benchmarks/evaluation/rethreshold_sweep.py) and print the best settings")
+    p.add_argument("--sweep-tau", default=",".join(map(str, RS.TAUS)), metavar="LIST", help="τ values of --sweep")
+    p.add_argument("--sweep-gamma", default=",".join(map(str, RS.GAMMAS)), metavar="LIST", help="γ values of --sweep")
     a = p.parse_args(argv)
+    try:
+        taus, gammas = RS.parse_values(a.sweep_tau, "--sweep-tau"), RS.parse_values(a.sweep_gamma, "--sweep-gamma")
+    except ValueError as e:
+        p.error(str(e))
     if a.weights and not os.path.isfile(a.weights):
         print(f"error: weights file not found: {a.weights}", file=sys.stderr)
         return 2
@@ -487,6 +506,15 @@ def main(argv=None) -> int:
     summary = score(a.suite, os.path.abspath(a.out), a.weights, a.split, not a.no_shipped, a.baselines, a.real, a.dtu,
                     a.threads, a.per_kind, log=lambda m: print(m, file=sys.stderr, flush=True), settings=settings)
     print(summary["table"])
+    if a.sweep:
+        for method in summary["methods"]:
+            scenes = RS.load_scenes(a.suite, os.path.abspath(a.out), list(summary["scenes"]), method)
+            if not scenes:
+                print(f"\nno result caches of {method} to re-threshold", file=sys.stderr)
+                continue
+            rows = RS.sweep(scenes, taus, gammas, settings["nv"])
+            print("\n" + RS.format_sweep(rows, method))
+            print(f"wrote {RS.write_sweep(rows, os.path.abspath(a.out), method)}", file=sys.stderr)
     print(f"\n{len(summary['scenes'])} scenes in {time.perf_counter() - t0:.0f} s; wrote "
           f"{os.path.join(a.out, 'summary.json')}", file=sys.stderr)
     return 0

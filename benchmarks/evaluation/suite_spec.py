@@ -17,9 +17,9 @@ from __future__ import annotations
 #: The suite's seed; change it and every scene changes (and the figures with it).
 SUITE_SEED = 160_017
 #: Scene kinds, in the order they are numbered (the number is part of each scene's seed).
-KINDS = ("floating", "facade", "tabletop", "low_texture", "clutter", "sparse")
+KINDS = ("floating", "facade", "tabletop", "low_texture", "clutter", "sparse", "studio")
 SPLITS = ("dev", "test")
-#: Variants per kind by default (24 scenes; the first twelve are those of per_kind 2).
+#: Variants per kind by default (28 scenes; the first fourteen are those of per_kind 2).
 PER_KIND = 4
 #: What each kind stands for (the docs' table uses these words).
 DESCRIPTIONS = {
@@ -29,6 +29,7 @@ DESCRIPTIONS = {
     "low_texture": "smooth objects of nearly uniform colour, some glossy, on a faint ground, a hemisphere",
     "clutter": "many small objects packed together behind posts and low walls, a hemisphere",
     "sparse": "three objects seen by a sparse rig of 8-12 views",
+    "studio": "one object on a dark backdrop in a loose volume (free space on every side), turntable rings",
 }
 #: Photographs of the scikit-image wheel (skimage/data) the suite textures with; a training
 #: generator should take its photos from the others.

@@ -23,7 +23,7 @@ def _plane(x0, x1, y0, y1, z=0.0, step=0.01):
 
 def test_split_is_deterministic_disjoint_and_covers_every_kind():
     a, b = SPEC.suite_scenes(per_kind=2), SPEC.suite_scenes(per_kind=2)
-    assert a == b and len(a) == 12 and len(SPEC.suite_scenes()) == 6 * SPEC.PER_KIND
+    assert a == b and len(a) == 2 * len(SPEC.KINDS) and len(SPEC.suite_scenes()) == len(SPEC.KINDS) * SPEC.PER_KIND
     dev, test = SPEC.suite_scenes(2, split="dev"), SPEC.suite_scenes(2, split="test")
     names_dev, names_test = {s["name"] for s in dev}, {s["name"] for s in test}
     assert not names_dev & names_test and names_dev | names_test == {s["name"] for s in a}
@@ -118,7 +118,8 @@ def test_cached_results_are_found_by_key_here_or_in_a_sibling(tmp_path):
     other.mkdir(parents=True)
     (other / "shipped.json").write_text(json.dumps({"key": key, "metrics": _row(0.5)}))
     out = tmp_path / "mine"
-    assert S.find_cached(str(out), "floating_dev0", "shipped", key)["metrics"]["fscore_1vox"] == 0.5
+    found = S.find_cached(str(out), "floating_dev0", "shipped", key)
+    assert found["metrics"]["fscore_1vox"] == 0.5 and found["path"] == str(other / "shipped.json")
     # another scene file (job hash) or other weights: not reused
     assert S.find_cached(str(out), "floating_dev0", "shipped", S.result_key("shipped", "abc", "job2")) is None
     assert S.find_cached(str(out), "floating_dev0", "weights", S.result_key("weights", "def", "job1")) is None

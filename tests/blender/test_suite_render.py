@@ -1,6 +1,7 @@
-"""benchmarks.evaluation.suite_scenes in real Blender: one tiny suite scene of each of two kinds
+"""benchmarks.evaluation.suite_scenes in real Blender: one tiny suite scene of each of three kinds
 builds with its photo textures from scikit-image, a sparse rig of 8-12 views, and a
-front-only facade whose cameras all stand in front of the wall; ground truth as in
+front-only facade whose cameras all stand in front of the wall, a studio object with free
+space on every side against a dark backdrop; ground truth as in
 cycles_scenes (reference ⊂ surface)."""
 import json
 import os
@@ -51,3 +52,20 @@ def test_facade_cameras_stand_in_front_of_the_wall(tmp_path):
     assert info["objects"][0]["material"]["photo"] == "brick"
     # the wall's back is surface no view sees: in surface.npy, not in reference.npy
     assert info["reference"]["seen_by_none"] > 0.1 * info["reference"]["surface_points"]
+
+
+def test_studio_scene_has_free_space_round_the_object_and_a_dark_backdrop(tmp_path):
+    out = str(tmp_path / "studio")
+    info = SR.build_suite_scene(out, _spec("studio_dev0"), **TINY)
+    assert info["kind"] == "studio" and 12 <= info["cameras"] <= 16
+    surf = np.load(os.path.join(out, "surface.npy"))
+    lo, hi = np.array(info["bbox"][:3]), np.array(info["bbox"][3:])
+    extent = float((surf.max(0) - surf.min(0)).max())
+    # every side of the volume has at least a tenth of the object's size of free space
+    assert (surf.min(0) - lo > 0.09 * extent).all() and (hi - surf.max(0) > 0.09 * extent).all()
+    assert len(info["margin"]) == 6 and all(0.1 <= m <= 0.5 for m in info["margin"])
+    assert not [o for o in bpy.context.scene.objects if o.name == "Ground"]  # the object alone
+    im = bpy.data.images.load(os.path.join(out, "images", "cam000.png"))
+    img = np.array(im.pixels[:]).reshape(im.size[1], im.size[0], -1)[..., :3]  # sRGB in [0, 1]
+    corners = np.concatenate([img[:3, :3], img[:3, -3:], img[-3:, :3], img[-3:, -3:]]).reshape(-1, 3)
+    assert corners.max() < 40 / 255 and img.max() > 0.2  # a dark backdrop (Middlebury's black cloth), a lit object

@@ -1,0 +1,105 @@
+"""Choose τ and γ without the network: re-threshold a scoring's result caches over a grid.
+
+Every reconstruction of benchmarks/suite_score.py leaves its result cache beside its points
+(OUT/SCENE/METHOD.npz). Extracting the surface again from a cache at another τ, γ is what the
+panel's sliders do, and takes seconds, so a whole grid of settings can be measured on the dev
+half for the price of one scoring. `suite_score.py --sweep` runs it after the scoring; the
+figures it prints are on the half it was given (choose on dev, then report the choice on
+test with a real run).
+
+The mean F is over the half's scenes (each kind has the same number of scenes in a half),
+measured as the scoring measures (validation.measure).
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+
+import numpy as np
+
+from benchmarks.evaluation import suite_spec
+from benchmarks.evaluation import validation as V
+
+#: The default grid: τ 0.5-0.75 by 0.05, γ 0.5-0.9 by 0.1.
+TAUS = (0.5, 0.55, 0.6, 0.65, 0.7, 0.75)
+GAMMAS = (0.5, 0.6, 0.7, 0.8, 0.9)
+
+
+def parse_values(text: str, name: str) -> tuple[float, ...]:
+    """"0.5,0.6" → (0.5, 0.6); ValueError naming the option for anything else or out of [0, 1]."""
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(f"{name}: a comma-separated list of numbers, got {text!r}") from None
+    if not vals or any(not 0.0 <= v <= 1.0 for v in vals):
+        raise ValueError(f"{name}: values in [0, 1], got {text!r}")
+    return vals
+
+
+def sweep(scenes: dict, taus=TAUS, gammas=GAMMAS, nv: int | None = None, log=None) -> list[dict]:
+    """scenes: {name: (kind, cache, seen, surface)} (a ResultCache and the two
+    validation.Reference of the scene) → one row per (τ, γ): {"tau", "gamma", "f" (mean over
+    the scenes), "kinds" {kind: mean F}, "per_scene" {name: F}, "points" (total)}, best first.
+    nv: the pairs fused per voxel (None: each cache's own count)."""
+    from surfacenet_addon.extraction.surface_extraction import Extractor
+    from surfacenet_addon.run_config import Params
+
+    if not scenes:
+        raise ValueError("no result caches to re-threshold")
+    rows = []
+    extractors = {name: Extractor(cache) for name, (_, cache, _, _) in scenes.items()}
+    for tau, gamma in itertools.product(taus, gammas):
+        per_scene, points = {}, 0
+        for name, (kind, cache, seen, surface) in scenes.items():
+            n = cache.n_pairs if nv is None else min(nv, cache.n_pairs)
+            pts = extractors[name].extract(Params(tau=tau, gamma=gamma, nv=n)).points
+            per_scene[name] = float(V.measure(pts, seen, surface=surface)["fscore_1vox"])
+            points += len(pts)
+        kinds = {}
+        for name, (kind, *_rest) in scenes.items():
+            kinds.setdefault(kind, []).append(per_scene[name])
+        rows.append({"tau": tau, "gamma": gamma, "f": float(np.mean(list(per_scene.values()))),
+                     "kinds": {k: float(np.mean(v)) for k, v in kinds.items()}, "per_scene": per_scene,
+                     "points": points})
+        if log:
+            log(f"sweep τ {tau:g} γ {gamma:g}: F {rows[-1]['f']:.3f}")
+    return sorted(rows, key=lambda r: -r["f"])
+
+
+def load_scenes(suite: str, out: str, names: list[str], method: str) -> dict:
+    """{name: (kind, cache, seen, surface)} for the scenes of a score folder OUT whose
+    METHOD.npz exists (scenes without one are left out)."""
+    from surfacenet_addon.io.result_cache import load_cache
+
+    kinds = {s["name"]: s["kind"] for s in suite_spec.suite_scenes(per_kind=99)}
+    scenes = {}
+    for name in names:
+        path = os.path.join(out, name, f"{method}.npz")
+        if not os.path.isfile(path):
+            continue
+        cache = load_cache(path)
+        seen, surface = V.load_scene_references(os.path.join(suite, name), float(cache.voxel_size))
+        scenes[name] = (kinds.get(name, "?"), cache, seen, surface)
+    return scenes
+
+
+def format_sweep(rows: list[dict], method: str, top: int = 8) -> str:
+    """The best `top` rows as a table: τ, γ, mean F, F per kind, points."""
+    kinds = [k for k in suite_spec.KINDS if k in rows[0]["kinds"]]
+    head = f"{'τ':>5} {'γ':>5} {'F':>6}  " + " ".join(f"{k[:9]:>9}" for k in kinds) + f" {'points':>8}"
+    lines = [f"Re-thresholded caches of {method} ({len(rows[0]['per_scene'])} scenes), best {min(top, len(rows))} "
+             f"of {len(rows)} settings", head]
+    for r in rows[:top]:
+        lines.append(f"{r['tau']:5.2f} {r['gamma']:5.2f} {r['f']:6.3f}  "
+                     + " ".join(f"{r['kinds'][k]:9.3f}" for k in kinds) + f" {r['points']:8d}")
+    return "\n".join(lines)
+
+
+def write_sweep(rows: list[dict], out: str, method: str) -> str:
+    path = os.path.join(out, f"sweep_{method}.json")
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(rows, f, indent=1)
+    os.replace(tmp, path)
+    return path
