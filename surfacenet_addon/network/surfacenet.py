@@ -22,19 +22,25 @@ class SurfaceNetConfig:
 
     width: float = 1.0
     """Multiplier on every layer's channel count (0.5 = the lighter variant)."""
+    l5_channels: int | None = None
+    """Channels of the two l5 layers when not width × 100. l5 runs at full resolution and is
+    about two thirds of the network's work, so a slimmer l5 (distilled from the full one,
+    training/distill_l5.py) is the cheapest place to save time."""
 
     def channels(self) -> dict:
         def w(c):
             return max(4, int(round(c * self.width)))
 
-        return {"l1": w(32), "l2": w(80), "l3": w(160), "l4": w(300), "side": w(16), "l5": w(100)}
+        return {"l1": w(32), "l2": w(80), "l3": w(160), "l4": w(300), "side": w(16),
+                "l5": self.l5_channels or w(100)}
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "SurfaceNetConfig":
-        return cls(width=float(d.get("width", 1.0)))
+        l5 = d.get("l5_channels")
+        return cls(width=float(d.get("width", 1.0)), l5_channels=int(l5) if l5 else None)
 
 
 def _bn_conv(cin: int, cout: int, k: int, dilation: int = 1) -> nn.Sequential:
