@@ -135,7 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-rejection", dest="rejection", action="store_false", **kw("rejection"))
     # None: on, except on a shard (cmd_reconstruct).
     r.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, **kw("visibility_pass", default=None))
-    r.add_argument("--first-pass-nv", type=_number(int, "--first-pass-nv", 1), metavar="N", **kw("first_pass_nv"))
+    # default None here: the RunConfig default (clamped to --nv) unless given, when it is checked
+    r.add_argument("--first-pass-nv", type=_number(int, "--first-pass-nv", 1), metavar="N",
+                   **kw("first_pass_nv", default=None))
     r.add_argument("--skip-empty", action=argparse.BooleanOptionalAction, **kw("skip_empty"))
     r.add_argument("--up", **kw("up"))
     r.add_argument("--view-pair-weights", **kw("view_pair_weights"))
@@ -317,7 +319,8 @@ def cmd_reconstruct(a) -> int:
         params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=nv, subvoxel=a.subvoxel),
         cube_size=a.cube_size, device=a.device, precision=a.precision, threads=a.threads, weights=a.weights,
         view_pair_weights=a.view_pair_weights, method=a.method, pairs=a.pairs, fusion=a.fusion,
-        rejection=a.rejection, visibility_pass=visibility_pass, first_pass_nv=a.first_pass_nv,
+        rejection=a.rejection, visibility_pass=visibility_pass,
+        first_pass_nv=a.first_pass_nv if a.first_pass_nv is not None else RunConfig.first_pass_nv,
         skip_empty=bool(a.skip_empty), up=a.up, match_footprint=a.match_footprint, shard=shard,
     )
     job = Job(cameras=cams, bbox=bbox, voxel_size=voxel, config=config, outputs=paths)

@@ -32,10 +32,13 @@ UP_CHOICES = ("+x", "-x", "+y", "-y", "+z", "-z")
 ADAPTIVE_BETA = 6.0
 
 
-def setting(default, help: str, kind=None, choices=None, serialised: bool = True, factory=None):
+def setting(default, help: str, kind=None, choices=None, serialised: bool = True, factory=None,
+            nullable: bool = False):
     """A field with its help text (the CLI's and panel's), its JSON kind (None defaults:
-    given), its allowed values, and whether job.json carries it."""
-    meta = {"help": help, "kind": kind or type(default), "choices": choices, "serialised": serialised}
+    given), its allowed values, whether job.json carries it, and whether null is a value
+    there (always where the default is None)."""
+    meta = {"help": help, "kind": kind or type(default), "choices": choices, "serialised": serialised,
+            "nullable": nullable or default is None}
     if factory is not None:
         return field(default_factory=factory, metadata=meta)
     return field(default=default, metadata=meta)
@@ -114,11 +117,13 @@ class RunConfig:
                                           "see the first pass's points (more complete, 1.4–1.7× the time). On by "
                                           "default, off on a shard")
     """Run twice (visibility_pass.py); a sharded run must turn it off."""
-    first_pass_nv: int | None = setting(None, "view pairs per cube in the visibility pass's first run (default: "
-                                              "--nv); fewer is faster (2: about 25 % less time) but leaves more "
-                                              "stray points in a loose box", kind=int)
-    """Pairs per cube of the visibility pass's first run (None: N_v). With fewer, the second
-    run keeps the first run's result only where it found no surface."""
+    first_pass_nv: int | None = setting(2, "view pairs per cube in the visibility pass's first run (at most "
+                                           "--nv); it only has to find the surface whose views the second run "
+                                           "takes, so 2 costs no F on the validation suite and saves about a "
+                                           "fifth of the time", kind=int, nullable=True)
+    """Pairs per cube of the visibility pass's first run (None: N_v; always at most N_v). With
+    fewer, the second run keeps the first run's result only where it found no surface. 2 was
+    chosen on the suite's dev half (docs/MODEL_CARD.md, "Defaults chosen on the dev half")."""
     skip_empty: bool = setting(False, "run a coarse pass (2x voxels) first and the network only on the cubes near "
                                       "the surface it finds; never on a shard")
     """Coarse pass first (empty_space.py, pipeline.coarse_pass)."""
@@ -224,7 +229,7 @@ def config_from_json(d: dict) -> RunConfig:
             if f.name not in d:  # a field an older file does not have: the default
                 out[f.name] = default
                 continue
-            nullable = default is None
+            nullable = f.metadata["nullable"]
             kind = f.metadata["kind"]
             v = json_field(d, f.name, kind, default, nullable=nullable)
             if f.metadata["choices"] and v not in f.metadata["choices"] and v is not None and f.name != "cube_size":

@@ -20,13 +20,15 @@ MAX_VOXELS = 2**31 - 1
 #: Rough backend baseline: interpreter, torch and the network's weights.
 BASE_BYTES = 600 * 2**20
 
-#: Seconds per 32³ cube and view pair of the optimised SurfaceNet at the shipped width
-#: (inference.optimise), by (device type, precision). A 64³ cube costs 8×.
+#: Seconds per 32³ cube and view pair of the optimised shipped SurfaceNet (width 0.5, l5 of
+#: 24 channels; inference.optimise), by (device type, precision). A 64³ cube costs 8×.
 #: - ("cpu-avx2", "fp32"): the default dino run on the 2-core AMD EPYC (AVX2 + FMA, no
 #:   AVX-512) of 2026-12-17, quiet: 184.3 s of network for its 2,045 cube pairs (both runs),
-#:   90 ms each (docs/BENCHMARKS.md, "AVX2 machine").
+#:   90 ms each with the l5 of 50 channels (docs/BENCHMARKS.md, "AVX2 machine"); the l5 of
+#:   24 channels takes half of that (93 against 185 ms on one loaded thread, 2026-12-18).
 #: - ("cpu-amx", "bf16"): the same run on the 2-core AMX machine (session 8): 71 % of 40.8 s
-#:   in the network, 14 ms per pair.
+#:   in the network, 14 ms per pair with the l5 of 50 channels; halved like the AVX2 figure
+#:   (an estimate: not measured on that machine).
 #: - ("cpu-amx", "fp32"): the AVX2 figure scaled by the two machines' fp32 matmul peaks
 #:   (about 330 against 134 GFLOP/s): an estimate.
 #: - ("cpu-avx2", "bf16"): bf16 is emulated without AVX-512-BF16/AMX (NOTES: one conv3d
@@ -34,13 +36,13 @@ BASE_BYTES = 600 * 2**20
 #: - ("cuda", *): the paper's 50 ms per 32³ cube and pair on a Titan X at full width, scaled
 #:   down for a current GPU: not measured here.
 SECONDS_PER_CUBE_PAIR = {
-    ("cpu-avx2", "fp32"): 0.09,
-    ("cpu-avx2", "bf16"): 20.0,
-    ("cpu-amx", "bf16"): 0.014,
-    ("cpu-amx", "fp32"): 0.04,
-    ("cuda", "fp32"): 0.01,
-    ("cuda", "bf16"): 0.005,
-    ("cuda", "fp16"): 0.005,
+    ("cpu-avx2", "fp32"): 0.045,
+    ("cpu-avx2", "bf16"): 10.0,
+    ("cpu-amx", "bf16"): 0.007,
+    ("cpu-amx", "fp32"): 0.02,
+    ("cuda", "fp32"): 0.005,
+    ("cuda", "bf16"): 0.0025,
+    ("cuda", "fp16"): 0.0025,
 }
 
 

@@ -1,7 +1,7 @@
 """The visibility pass: run the job twice, the second run's pairs from the views that see the
 first run's points.
 
-The first run (on RunConfig.first_pass_nv pairs, by default all N_v) finds a surface; the
+The first run (on RunConfig.first_pass_nv pairs, by default 2 of the N_v) finds a surface; the
 second takes the first's plan (cubes, learned pairs, rejection), gives every cube that holds
 enough first-run points the pairs of the views that see them (visibility.py: the points
 splatted into per-view depth maps), fused by the plain mean, and keeps the first run's

@@ -43,7 +43,8 @@ def test_a_few_steps_of_distillation_bring_the_student_towards_the_teacher():
         target = D.head_logits(t, sides)
     params = [q for n, q in s.named_parameters() if n.startswith(("l5.", "y."))]
     opt = torch.optim.Adam(params, lr=3e-3)
-    first = float(D.distill_loss(D.head_logits(s, sides), target))
+    with torch.no_grad():
+        first = float(D.distill_loss(D.head_logits(s, sides), target))
     for _ in range(40):
         loss = D.distill_loss(D.head_logits(s, sides), target)
         opt.zero_grad()

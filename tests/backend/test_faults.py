@@ -241,9 +241,9 @@ def test_voxel_below_a_pixel_is_warned_before_the_run(scene, guard):
 def test_estimate_table_is_per_device_and_precision():
     avx2 = network_seconds(100, 5, "cpu-avx2", "fp32")
     amx = network_seconds(100, 5, "cpu-amx", "bf16")
-    # The dino's default run: 197.7 s here (AVX2, fp32) against 40.8 s on the AMX machine (bf16),
-    # ×6.5 in the network alone.
-    assert avx2 == pytest.approx(100 * 5 * 0.09) and 4 < avx2 / amx < 8
+    # The dino's default run with the l5 of 50 channels: 197.7 s here (AVX2, fp32) against 40.8 s
+    # on the AMX machine (bf16), ×6.5 in the network alone; the shipped l5 of 24 halves both.
+    assert avx2 == pytest.approx(100 * 5 * 0.045) and 4 < avx2 / amx < 8
     assert network_seconds(100, 5, "cpu-avx2", "fp32", cube_size=64) == pytest.approx(8 * avx2)
     line = describe([0, 0, 0, 1, 1, 1], 0.01, 32, 5, 2, True, "cpu", "bf16", 10**6)
     assert "100×100×100 voxels" in line and "7 pairs per cube" in line

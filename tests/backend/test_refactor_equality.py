@@ -1,10 +1,13 @@
 """The same points for the same inputs across restructurings of the code (issue 20).
 
 `tests/data/refactor_reference.npz` was recorded by this file's `--record` with the code of
-commit 2574289 (before the package was split into stage folders): a small generated scene
+commit 2574289 (before the package was split into stage folders), and recorded again on
+2026-12-18 when the shipped weights changed (fine-tuned, l5 distilled), after the code of that
+day had given the first recording with the weights before: a small generated scene
 reconstructed by the CLI with the shipped weights in fp32 on one thread, (a) with the
-defaults of then (visibility pass, sub-voxel points, mesh; τ 0.7 and γ 0.8, now given on
-the command line), (b) one run on 3 pairs at τ 0.6 (γ 0.8), and
+defaults of 2026-12-17 (visibility pass with N_v 5 in both runs, sub-voxel points, mesh; τ
+0.7, γ 0.8 and the first run's pairs now given on the command line), (b) one run on 3 pairs
+at τ 0.6 (γ 0.8), and
 (c) (a)'s cache re-thresholded by `merge` (τ 0.5, γ 0.6, adaptive β). A refactor must give
 these outputs again. fp32 kernels differ in their last bits between CPU kinds, so a point
 may move by float noise or a voxel on a threshold may flip; the test allows that and no
@@ -22,8 +25,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 REFERENCE = os.path.join(ROOT, "tests", "data", "refactor_reference.npz")
 
 CASES = {
-    # the defaults of then; τ and γ have changed since, so they are written out
-    "default": ["reconstruct", "{scene}", "--tau", "0.7", "--gamma", "0.8",
+    # the defaults of then; τ, γ and the first run's pairs have changed since, so they are written out
+    "default": ["reconstruct", "{scene}", "--tau", "0.7", "--gamma", "0.8", "--first-pass-nv", "5",
                 "--out", "{out}/default.ply", "--mesh", "{out}/default_mesh.ply"],
     "one_run": ["reconstruct", "{scene}", "--no-visibility-pass", "--nv", "3", "--tau", "0.6", "--gamma", "0.8",
                 "--out", "{out}/one_run.ply"],

@@ -30,7 +30,7 @@ def test_every_setting_survives_job_json(tmp_path):
         params=Params(tau=0.55, gamma=0.4, beta=3.5, nv=3, adaptive_iterations=5, subvoxel=False),
         cube_size=64, device="cuda:1", precision="bf16", threads=3, weights="/w.pt", view_pair_weights="/vp.pt",
         method="photo-consistency", pairs="geometric", fusion="mean", rejection=False, visibility_pass=False,
-        first_pass_nv=2, skip_empty=True, up="-x", match_footprint=False, shard=(1, 3), cubes_per_batch=2,
+        first_pass_nv=3, skip_empty=True, up="-x", match_footprint=False, shard=(1, 3), cubes_per_batch=2,
         net_batch=4, memory_budget=2e9, spool_dir="/spool", devices=["cpu", "cpu"],
     )
     serialised = {f.name for f in dataclasses.fields(RunConfig) if f.metadata.get("serialised")}
@@ -81,8 +81,9 @@ def test_the_cli_takes_its_defaults_and_help_from_the_run_configuration():
     assert (a.tau, a.gamma, a.beta, a.nv, a.subvoxel) == (d.params.tau, d.params.gamma, d.params.beta, d.params.nv,
                                                           d.params.subvoxel)
     for name in ("cube_size", "device", "precision", "threads", "weights", "view_pair_weights", "method", "pairs",
-                 "fusion", "rejection", "first_pass_nv", "skip_empty", "up", "match_footprint"):
+                 "fusion", "rejection", "skip_empty", "up", "match_footprint"):
         assert getattr(a, name) == getattr(d, name), name
+    assert a.first_pass_nv is None  # not given: cmd_reconstruct takes RunConfig's, clamped to --nv
     sub = next(x for x in parser._actions if x.dest == "command").choices["reconstruct"]
     helps = {act.dest: act.help for act in sub._actions}
     assert helps["tau"] == help_of("tau") and helps["pairs"] == help_of("pairs")
@@ -117,6 +118,14 @@ def test_the_cli_builds_the_run_configuration_of_its_flags(monkeypatch, tmp_path
         ("fp32", "geometric", "mean", False, 1, False, 2)
     assert c.skip_empty and c.up == "+y" and c.visibility_pass
     assert c.params == Params(tau=0.6, beta=ADAPTIVE_BETA, nv=1)
+    # without --first-pass-nv: RunConfig's default, even with an N_v below it (the pass clamps)
+    rc = cli.main(["reconstruct", str(job_path), "--format", "json", "--quiet", "--out", str(tmp_path / "p.ply"),
+                   "--nv", "1"])
+    assert rc == 2 and seen["config"].first_pass_nv == RunConfig.first_pass_nv and seen["config"].params.nv == 1
+    # a job file of before the default changed says null (the first run on N_v pairs): still read
+    d = RunConfig().to_json()
+    d["first_pass_nv"] = None
+    assert config_from_json(d).first_pass_nv is None
 
 
 def test_config_from_json_alone_reads_the_settings():

@@ -13,7 +13,7 @@ from surfacenet_addon.network.weights import default_weights_path, load_weights
 #: as docs/MODEL_CARD.md states it. bf16 kernels differ slightly between CPUs, hence the slack.
 pytestmark = pytest.mark.slow  # the shipped network scored on held-out cubes
 
-DOCUMENTED_F = 0.750
+DOCUMENTED_F = 0.693  # the weights of 2026-12-18 (fine-tuned on Blender data, l5 distilled); before: 0.750
 TOLERANCE = 0.03
 #: Validation-range seeds (never used for training), apart from the trainer's own.
 SEED = VAL_SEED + 2 * 10**6
