@@ -118,7 +118,7 @@ def test_two_pass_run_repairs_the_cubes_with_first_pass_points(tmp_path, monkeyp
 def test_cubes_the_second_pass_leaves_alone_keep_the_first_runs_candidates(tmp_path):
     from surfacenet_addon.pipeline import reconstruct
 
-    job = tiny_scene(tmp_path)
+    job = tiny_scene(tmp_path).with_config(first_pass_nv=None)  # both runs on N_v pairs, as `one`
     one = reconstruct(job.with_config(threads=1)).cache
     two_rec = reconstruct_two_pass(job.with_config(threads=1))
     two, vp = two_rec.cache, two_rec.report["visibility_pass"]
