@@ -317,6 +317,10 @@ class Trainer:
         net, _meta = load_weights(path)
         if net.config.width != self.cfg.width:
             raise ValueError(f"{path} has width {net.config.width}, the run {self.cfg.width}")
+        if net.config.l5_channels is not None:
+            raise ValueError(f"{path} has a distilled l5 of {net.config.l5_channels} channels, which the trainer does "
+                             "not train; start from the teacher it was distilled from (the shipped file's base: "
+                             "docs/MODEL_CARD.md, \"The long run\") and distill again (training/distill_l5.py)")
         self.net.load_state_dict({k: v.float() for k, v in net.state_dict().items()})
 
     # one step ----------------------------------------------------------------------------

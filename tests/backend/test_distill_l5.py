@@ -77,3 +77,18 @@ def test_slim_l5_weights_round_trip_and_cost_less(tmp_path):
         assert "l5 must be in" in str(e)
     else:
         raise AssertionError("an l5 wider than the teacher's was accepted")
+
+
+def test_the_trainer_refuses_to_fine_tune_a_distilled_l5(tmp_path):
+    from surfacenet_addon.training.config import TrainConfig
+    from surfacenet_addon.training.train import Trainer
+
+    path = str(tmp_path / "slim.pt")
+    save_weights(path, D.pruned_student(_teacher(3), 5))
+    trainer = Trainer(TrainConfig(width=0.25), None, "cpu", precision="fp32")
+    try:
+        trainer.init_from_weights(path)
+    except ValueError as e:
+        assert "distilled l5 of 5 channels" in str(e) and "distill_l5" in str(e)
+    else:
+        raise AssertionError("a distilled l5 was taken as a trainer's start")

@@ -47,7 +47,10 @@ def test_register_unregister_twice(addon):
 def test_panel_in_sidebar_tab(addon):
     """Every SurfaceNet panel Blender registered sits in the 3D view's sidebar, under the main
     panel of the "SurfaceNet" tab (a child's parent registered too)."""
-    registered = {c.__name__: c for c in bpy.types.Panel.__subclasses__() if c.__name__.startswith("SURFACENET_PT_")}
+    # is_registered: an extension an earlier test installed and removed leaves its unregistered
+    # classes among the subclasses until they are garbage-collected
+    registered = {c.__name__: c for c in bpy.types.Panel.__subclasses__()
+                  if c.__name__.startswith("SURFACENET_PT_") and c.is_registered}
     assert {"SURFACENET_PT_main", "SURFACENET_PT_settings", "SURFACENET_PT_result", "SURFACENET_PT_evaluate",
             "SURFACENET_PT_camera"} <= set(registered)
     for name, cls in registered.items():
