@@ -17,7 +17,6 @@ Resumable: OUT/last.pt (every few minutes and at the end), OUT/student.pt is the
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import math
 import os
