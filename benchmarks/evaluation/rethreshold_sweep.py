@@ -67,20 +67,19 @@ def sweep(scenes: dict, taus=TAUS, gammas=GAMMAS, nv: int | None = None, log=Non
     return sorted(rows, key=lambda r: -r["f"])
 
 
-def load_scenes(suite: str, out: str, names: list[str], method: str) -> dict:
-    """{name: (kind, cache, seen, surface)} for the scenes of a score folder OUT whose
-    METHOD.npz exists (scenes without one are left out)."""
+def load_scenes(suite: str, out: str, kinds: dict, method: str) -> dict:
+    """kinds: {scene name: kind} → {name: (kind, cache, seen, surface)} for the scenes of a
+    score folder OUT whose METHOD.npz exists (scenes without one are left out)."""
     from surfacenet_addon.io.result_cache import load_cache
 
-    kinds = {s["name"]: s["kind"] for s in suite_spec.suite_scenes(per_kind=99)}
     scenes = {}
-    for name in names:
+    for name in kinds:
         path = os.path.join(out, name, f"{method}.npz")
         if not os.path.isfile(path):
             continue
         cache = load_cache(path)
         seen, surface = V.load_scene_references(os.path.join(suite, name), float(cache.voxel_size))
-        scenes[name] = (kinds.get(name, "?"), cache, seen, surface)
+        scenes[name] = (kinds[name], cache, seen, surface)
     return scenes
 
 

@@ -508,7 +508,8 @@ def main(argv=None) -> int:
     print(summary["table"])
     if a.sweep:
         for method in summary["methods"]:
-            scenes = RS.load_scenes(a.suite, os.path.abspath(a.out), list(summary["scenes"]), method)
+            kinds = {name: v["kind"] for name, v in summary["scenes"].items()}
+            scenes = RS.load_scenes(a.suite, os.path.abspath(a.out), kinds, method)
             if not scenes:
                 print(f"\nno result caches of {method} to re-threshold", file=sys.stderr)
                 continue

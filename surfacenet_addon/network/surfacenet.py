@@ -78,6 +78,12 @@ class SurfaceNet(nn.Module):
 
     def forward(self, x: torch.Tensor, logits: bool = False) -> torch.Tensor:
         """x: (B, 6, s, s, s), s divisible by 4 → (B, 1, s, s, s) probabilities (or logits)."""
+        out = self.y(self.l5(self.side_outputs(x)))
+        return out if logits else torch.sigmoid(out)
+
+    def side_outputs(self, x: torch.Tensor) -> torch.Tensor:
+        """x: (B, 6, s, s, s) → the four side outputs at full resolution, (B, 4·side, s, s, s):
+        what l5 reads."""
         size = x.shape[-3:]
         f1 = self.l1(x)
         f2 = self.l2(F.max_pool3d(f1, 2))
@@ -90,9 +96,7 @@ class SurfaceNet(nn.Module):
                 out = F.interpolate(out, size=size, mode="trilinear", align_corners=False)
             return torch.sigmoid(out)
 
-        sides = torch.cat([side(self.s1, f1), side(self.s2, f2), side(self.s3, f3), side(self.s4, f4)], 1)
-        out = self.y(self.l5(sides))
-        return out if logits else torch.sigmoid(out)
+        return torch.cat([side(self.s1, f1), side(self.s2, f2), side(self.s3, f3), side(self.s4, f4)], 1)
 
 
 def layer_shapes(model: SurfaceNet, s: int) -> dict:

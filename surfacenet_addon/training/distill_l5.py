@@ -35,20 +35,8 @@ CKPT_FORMAT = "surfacenet-distill-l5"
 
 
 def side_outputs(net: SurfaceNet, x: torch.Tensor) -> torch.Tensor:
-    """x: (N, 6, s, s, s) → the four side outputs at full resolution, (N, 4·side, s, s, s):
-    what l5 reads (SurfaceNet.forward up to l5)."""
-    size = x.shape[-3:]
-    f1 = net.l1(x)
-    f2 = net.l2(F.max_pool3d(f1, 2))
-    f3 = net.l3(F.max_pool3d(f2, 2))
-    f4 = net.l4(f3)
-    out = []
-    for layer, f in ((net.s1, f1), (net.s2, f2), (net.s3, f3), (net.s4, f4)):
-        o = layer(f)
-        if o.shape[-3:] != size:
-            o = F.interpolate(o, size=size, mode="trilinear", align_corners=False)
-        out.append(torch.sigmoid(o))
-    return torch.cat(out, 1)
+    """What the teacher's l5 reads, shared by teacher and student (SurfaceNet.side_outputs)."""
+    return net.side_outputs(x)
 
 
 def head_logits(net: SurfaceNet, sides: torch.Tensor) -> torch.Tensor:
