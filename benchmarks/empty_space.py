@@ -1,15 +1,20 @@
-"""The coarse pass (skip empty space) against the full run on one dataset: cubes, seconds,
-and the full run's surface points it loses.
+"""No work on empty space against the full run on one dataset: cubes, seconds, and the full
+run's surface points that are lost. The full run has neither the backdrop test
+(backdrop_hull.py) nor the coarse pass (empty_space.py); then the defaults (the backdrop
+test alone), then the coarse pass on top of them for each threshold and pad.
 
     .venv-backend/bin/python benchmarks/empty_space.py DATASET [--format F] [--voxel-size V]
-        [--thresholds 0.5,0.7] [--pads 5] [--factor 2] [--threads 2] [--out runs/empty_space/NAME]
+        [--thresholds 0.5,0.7] [--pads 5] [--factor 2] [--no-coarse] [--object-threshold 40]
+        [--threads 2] [--out runs/empty_space/NAME]
 
-DATASET is anything `reconstruct` reads (a job.json of benchmarks/cycles_scenes.py, a DTU
-folder, ...). Each setting runs the default reconstruction (visibility pass, sub-voxel
-points) with skip_empty on; the full run is the same without it. A full-run point counts as
-lost when no point of the faster run lies within one voxel of it. With the scene's
-reference.npy beside a job.json, F@1 voxel of both runs is printed too (benchmarks/validate.py).
-The last line is one JSON object of all figures.
+DATASET is anything `reconstruct` reads (a job.json of the validation suite, a Middlebury
+par file, a DTU folder, ...). Every run is the default reconstruction (visibility pass,
+sub-voxel points) but for what it compares. A full-run point counts as lost when no point
+of the faster run lies within one voxel of it. --object-threshold T (an object on a dark
+backdrop): the lost points are also split by whether they lie on the object, inside every
+view's silhouette (pixels brighter than T, benchmarks.evaluation.suite_scoring), within a
+voxel's footprint. With the scene's reference.npy beside a job.json, F@1 voxel of each run is
+printed too (benchmarks/validate.py). The last line is one JSON object of all figures.
 """
 from __future__ import annotations
 
@@ -32,14 +37,27 @@ from surfacenet_addon.job import Job, Params, load_job  # noqa: E402
 from surfacenet_addon.pipeline import reconstruct  # noqa: E402
 
 
-def lost_fraction(full: np.ndarray, fast: np.ndarray, voxel: float) -> float:
-    """Share of full's points (N, 3) with no point of fast within one voxel."""
-    if len(full) == 0:
-        return 0.0
+def lost_points(full: np.ndarray, fast: np.ndarray, voxel: float) -> np.ndarray:
+    """The points of full (N, 3) with no point of fast within one voxel."""
     if len(fast) == 0:
-        return 1.0
+        return full
     d, _ = cKDTree(fast).query(full, k=1, distance_upper_bound=voxel)
-    return float(np.mean(~np.isfinite(d)))
+    return full[~np.isfinite(d)]
+
+
+def on_object_share(points: np.ndarray, cameras, threshold: int, voxel: float) -> float | None:
+    """Share of points inside every view's dark-backdrop silhouette, grown by half a voxel's
+    diagonal in pixels (the validation's "on the object")."""
+    from benchmarks.evaluation.suite_scoring import dark_backdrop_masks
+    from benchmarks.evaluation.validation import silhouette_fraction
+    from surfacenet_addon.io.images import load_image
+
+    if len(points) == 0:
+        return None
+    masks = dark_backdrop_masks([load_image(c.image_path) for c in cameras], threshold)
+    depth = [float(np.median((points @ c.R.T + c.t)[:, 2])) for c in cameras]
+    dil = [max(1, int(np.ceil(0.5 * np.sqrt(3) * c.K[0, 0] * voxel / max(1e-6, z)))) for c, z in zip(cameras, depth)]
+    return round(silhouette_fraction(points, cameras, masks, dil)["inside_all"], 4)
 
 
 def f_score(points: np.ndarray, ref_path: str, voxel: float) -> float | None:
@@ -79,6 +97,9 @@ def main(argv=None) -> int:
     ap.add_argument("--coarse-nv", type=int, default=3)
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--no-visibility-pass", action="store_true", help="one run instead of the default two (quicker)")
+    ap.add_argument("--no-coarse", action="store_true", help="the backdrop test only, no coarse-pass rows")
+    ap.add_argument("--object-threshold", type=int, default=None,
+                    help="an object on a dark backdrop: split the lost points by whether they are on it")
     ap.add_argument("--out", default=None, help="folder for the JSON summary")
     a = ap.parse_args(argv)
     job = job_of(a.dataset, a.format, a.voxel_size)
@@ -86,23 +107,35 @@ def main(argv=None) -> int:
     ref = os.path.join(os.path.dirname(os.path.abspath(a.dataset)), "reference.npy")
     voxel = job.voxel_size
     job.skip_empty = False
-    full = run(job.with_config(threads=a.threads))
+    full = run(job.with_config(threads=a.threads, backdrop_hull=False))
     frep = full["rec"].report
     fpts = full["rec"].surface.points
     summary = {"dataset": a.dataset, "voxel_size": voxel, "visibility_pass": job.visibility_pass, "full": {
         "seconds": round(full["seconds"], 1), "cubes": frep["cubes_processed"], "points": int(len(fpts)),
         "f": f_score(fpts, ref, voxel)}, "runs": []}
+    if a.object_threshold is not None:
+        summary["full"]["on_object"] = on_object_share(fpts, job.cameras, a.object_threshold, voxel)
     print(f"full: {summary['full']}", flush=True)
-    for th, pad in ((float(t), float(p)) for t in a.thresholds.split(",") for p in a.pads.split(",")):
-        job.skip_empty = True
-        cp = CoarsePass(factor=a.factor, threshold=th, pad=pad, nv=a.coarse_nv)
-        fast = run(job.with_config(threads=a.threads, coarse=cp))
+    settings = [("backdrop", None)]
+    if not a.no_coarse:
+        settings += [("backdrop+coarse", CoarsePass(factor=a.factor, threshold=float(t), pad=float(p), nv=a.coarse_nv))
+                     for t in a.thresholds.split(",") for p in a.pads.split(",")]
+    for name, cp in settings:
+        job.skip_empty = cp is not None
+        fast = run(job.with_config(threads=a.threads, backdrop_hull=True, coarse=cp))
         rep, pts = fast["rec"].report, fast["rec"].surface.points
-        row = {"threshold": th, "pad": pad, "factor": a.factor, "coarse_nv": a.coarse_nv,
-               "seconds": round(fast["seconds"], 1), "coarse_seconds": rep["coarse_pass"]["seconds"],
-               "cubes": rep["cubes_processed"], "cubes_skipped": rep.get("cubes_empty_coarse", 0),
-               "points": int(len(pts)), "lost": round(lost_fraction(fpts, pts, voxel), 5),
+        lost = lost_points(fpts, pts, voxel)
+        row = {"run": name, "seconds": round(fast["seconds"], 1), "cubes": rep["cubes_processed"],
+               "cubes_outside_hull": rep.get("cubes_outside_hull", 0), "backdrop_views": rep.get("backdrop_views", 0),
+               "points": int(len(pts)), "lost": round(len(lost) / max(1, len(fpts)), 5),
                "speedup": round(full["seconds"] / fast["seconds"], 2), "f": f_score(pts, ref, voxel)}
+        if cp is not None:
+            row.update({"threshold": cp.threshold, "pad": cp.pad, "factor": cp.factor, "coarse_nv": cp.nv,
+                        "coarse_seconds": rep["coarse_pass"]["seconds"], "cubes_skipped": rep.get("cubes_empty_coarse", 0)})
+        if a.object_threshold is not None:
+            share = on_object_share(lost, job.cameras, a.object_threshold, voxel)
+            row["lost_on_object"] = None if share is None else round(share * len(lost) / max(1, len(fpts)), 5)
+            row["on_object"] = on_object_share(pts, job.cameras, a.object_threshold, voxel)
         summary["runs"].append(row)
         print(row, flush=True)
     if a.out:

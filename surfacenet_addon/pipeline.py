@@ -44,6 +44,7 @@ from .io.ply import write_ply
 from .io.output_paths import write_set
 from .view_selection.geometric import PairRule
 from .empty_space import CoarsePass, cubes_near_points, occupied_points
+from .backdrop_hull import cubes_outside_hull
 from .geometry.volume import core_mask, cube_margin
 from .network.inference import optimise
 from .network.network_frame import InFrame, camera_up, choose_frame
@@ -171,6 +172,8 @@ class RunPlan:
     """Bytes every run needs (memory_budget.estimate_memory)."""
     budget: float
     rule: PairRule
+    images: list | None = None
+    """The photos at full size when the plan decoded them (the backdrop test), else None."""
 
 
 def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunPlan:
@@ -182,6 +185,20 @@ def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunP
     planned = inputs.first_pass.plan if inputs.first_pass is not None else None
     cubes = planned.cubes if planned is not None else plan_cubes(job, rule)
     grid, origins, pairs, weights, counts = cubes
+    images = None
+    if planned is None and job.config.backdrop_hull and len(origins):
+        images = _load_views(job)
+        outside, found = cubes_outside_hull(job.cameras, images, grid, origins, job.cube_size)
+        if found["views_used"]:
+            log(f"backdrop test: {found['cubes_outside']} of {len(origins)} cubes fall on the dark backdrop "
+                f"of one of {found['views_used']} views")
+        if outside.all():  # every cube on backdrop says the test misread the photos: run them all
+            log("backdrop test: every cube falls on the backdrop; running every cube")
+        elif outside.any():
+            origins, pairs, weights = origins[~outside], pairs[~outside], weights[~outside]
+        counts = {**counts, "cubes_outside_hull": int(outside.sum()) if not outside.all() else 0,
+                  "backdrop_views": found["views_used"]}
+        cubes = (grid, origins, pairs, weights, counts)
     if planned is None and inputs.occupied_points is not None:
         pad = (job.config.coarse or CoarsePass()).pad
         near = cubes_near_points(grid, origins, job.cube_size, inputs.occupied_points, pad)
@@ -208,7 +225,7 @@ def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunP
     clock.lap("select", t0)
     log(f"{counts['cubes_in_volume']} cubes in the volume, {len(origins)} seen by a view pair")
     return RunPlan(cubes=cubes, planned=planned, cameras=cameras, footprints=footprints, need=need, budget=budget,
-                   rule=rule)
+                   rule=rule, images=images)
 
 
 @dataclass
@@ -242,7 +259,12 @@ def load_runtime(job: Job, plan: RunPlan, progress, clock: _Clock) -> Runtime:
         model, weights_meta = load_weights(job.weights, device="cpu")
     else:
         raise InputError(f"unknown method {cfg.method!r} (surfacenet or photo-consistency)")
-    images = _load_views(job, progress, cameras)
+    if plan.images is not None:  # decoded by the plan's backdrop test: only shrink them
+        images = [shrink_image(im, cam) for im, cam in zip(plan.images, cameras)]
+        plan.images = None
+        progress("load", len(images), len(images))
+    else:
+        images = _load_views(job, progress, cameras)
     K = np.stack([c.K for c in cameras])
     R = np.stack([c.R for c in cameras])
     t = np.stack([c.t for c in cameras])

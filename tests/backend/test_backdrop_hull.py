@@ -1,0 +1,146 @@
+"""The backdrop test: cubes that a view sees wholly on a dark, even backdrop are skipped
+(backdrop_hull.py), and nothing else is."""
+import numpy as np
+import pytest
+
+from surfacenet_addon.backdrop_hull import DARK_LEVEL, backdrop_of, cubes_outside_hull
+from surfacenet_addon.geometry.camera import Camera
+from surfacenet_addon.geometry.volume import cube_margin, make_grid, tile_cubes
+from surfacenet_addon.job import Job
+from surfacenet_addon.pipeline import reconstruct
+from surfacenet_addon.run_config import Params, RunConfig
+
+from e2e_fixtures import tiny_scene
+
+W, H = 160, 120
+
+
+def ring_cameras(n=6, dist=10.0):
+    """n cameras on a ring around the origin, looking at it (OpenCV convention)."""
+    cams = []
+    for k in range(n):
+        a = 2 * np.pi * k / n
+        eye = np.array([dist * np.cos(a), dist * np.sin(a), 1.5])
+        z = -eye / np.linalg.norm(eye)
+        x = np.cross(z, [0, 0, 1.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        R = np.stack([x, y, z])
+        cams.append(Camera(f"v{k}", [[150, 0, W / 2], [0, 150, H / 2], [0, 0, 1]], R, -R @ eye, W, H))
+    return cams
+
+
+def photos_of(points, cams, backdrop=8, radius=2, rng=None):
+    """Each camera's picture: the backdrop level everywhere, bright texture where the object's
+    points (N, 3) project (splatted `radius` pixels wide)."""
+    rng = rng or np.random.default_rng(0)
+    out = []
+    for c in cams:
+        img = np.full((H, W, 3), backdrop, np.uint8)
+        uv, d = c.project(points)
+        for (u, v) in uv[d > 0].astype(int):
+            img[max(0, v - radius):v + radius + 1, max(0, u - radius):u + radius + 1] = rng.integers(90, 255, 3)
+        out.append(img)
+    return out
+
+
+def sphere_points(centre, r, n=4000, seed=1):
+    p = np.random.default_rng(seed).normal(size=(n, 3))
+    return np.asarray(centre) + r * p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+def cube_of_point(grid, origins, pts, s=32):
+    """Index of the cube whose core holds each point (−1 when none does)."""
+    m = cube_margin(s)
+    v = np.floor((pts - grid.origin) / grid.voxel_size + 0.5).astype(int)
+    lo = origins + m
+    inside = ((v[:, None] >= lo[None]) & (v[:, None] < lo[None] + s - 2 * m)).all(-1)
+    return np.where(inside.any(1), inside.argmax(1), -1)
+
+
+def test_the_cubes_around_an_object_on_a_dark_backdrop_are_skipped_and_its_own_are_kept():
+    cams = ring_cameras()
+    grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)  # 80³ voxels: 4³ cubes of 26-voxel cores
+    origins = tile_cubes(grid, 32)
+    obj = sphere_points([0.3, -0.2, 0.1], 0.5)
+    outside, found = cubes_outside_hull(cams, photos_of(obj, cams), grid, origins, 32)
+    holding = np.unique(cube_of_point(grid, origins, obj))
+    assert found["views_used"] == len(cams) and found["cubes_outside"] == outside.sum()
+    assert not outside[holding].any()  # the object's cubes are never skipped
+    assert outside.sum() >= len(origins) // 2  # most of a loose box is air on the backdrop
+
+
+@pytest.mark.parametrize("what", ["bright", "textured", "object on the border", "nothing in view"])
+def test_views_without_a_dark_even_backdrop_skip_nothing(what):
+    cams = ring_cameras()
+    grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
+    origins = tile_cubes(grid, 32)
+    obj = sphere_points([0.3, -0.2, 0.1], 0.5)
+    rng = np.random.default_rng(3)
+    if what == "bright":  # a grey world behind the object, as most of the suite's renders
+        photos = photos_of(obj, cams, backdrop=150)
+    elif what == "textured":  # a dim room: dark on average, but not even
+        photos = [np.maximum(p, rng.integers(0, 2 * DARK_LEVEL, p.shape).astype(np.uint8)) for p in photos_of(obj, cams)]
+    elif what == "object on the border":  # the object fills the picture and crosses its border
+        photos = photos_of(sphere_points([0, 0, 0], 5.0, n=40000), cams, radius=4)
+    else:  # a black picture: nothing in it can be told from the backdrop
+        photos = [np.full((H, W, 3), 5, np.uint8) for _ in cams]
+    outside, found = cubes_outside_hull(cams, photos, grid, origins, 32)
+    assert found["views_used"] == 0 and not outside.any()
+    assert not backdrop_of(photos[0]).usable
+
+
+def test_a_cube_partly_outside_a_view_is_not_skipped_by_that_view():
+    """A view that sees only part of a cube's core cannot say the rest is empty."""
+    cams = ring_cameras(n=1, dist=4.0)  # close: the box's far corners leave the picture
+    grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
+    origins = tile_cubes(grid, 32)
+    photos = photos_of(sphere_points([0, 0, 0], 0.2), cams)
+    outside, _ = cubes_outside_hull(cams, photos, grid, origins, 32)
+    m = cube_margin(32)
+    corners = grid.origin + (origins[:, None] + m - 0.5 + 26 * np.array(
+        [[(k >> a) & 1 for a in range(3)] for k in range(8)])[None]) * grid.voxel_size
+    uv, d = cams[0].project(corners.reshape(-1, 3))
+    uv, d = uv.reshape(-1, 8, 2), d.reshape(-1, 8)
+    wholly_in = (d > 0).all(1) & (uv[..., 0] >= 0).all(1) & (uv[..., 0] <= W).all(1) & \
+        (uv[..., 1] >= 0).all(1) & (uv[..., 1] <= H).all(1)
+    assert (~wholly_in).any() and not outside[~wholly_in].any()
+    assert outside.any()
+
+
+def test_a_run_on_a_dark_backdrop_skips_the_air_before_the_network(tmp_path):
+    """A ball in one corner of a 27-cube box, on a black backdrop: the cubes of air that a
+    view sees wholly on the backdrop never reach the network, the ball's cubes do, and every
+    kept cube's points are those of the run without the test."""
+    import cv2
+
+    cams = ring_cameras()
+    ball = sphere_points([-1.1, -1.1, -1.1], 0.4)
+    for cam, img in zip(cams, photos_of(ball, cams)):
+        cam.image_path = str(tmp_path / f"{cam.name}.png")
+        cv2.imwrite(cam.image_path, img)
+    job = Job(cameras=cams, bbox=[-2, -2, -2, 2, 2, 2], voxel_size=0.06,
+              config=RunConfig(params=Params(nv=2), visibility_pass=False, rejection=False, threads=1))
+    full = reconstruct(job.with_config(backdrop_hull=False))
+    fast = reconstruct(job)
+    skipped = fast.report["cubes_outside_hull"]
+    assert "cubes_outside_hull" not in full.report and fast.report["backdrop_views"] == len(cams)
+    assert skipped > 0 and fast.report["cubes_processed"] + skipped == full.report["cubes_processed"]
+    grid = make_grid(job.bbox, job.voxel_size)
+    origins = tile_cubes(grid, 32)
+    kept = np.unique(cube_of_point(grid, origins, fast.cache.origin + fast.cache.voxel_coords * fast.cache.voxel_size))
+    assert set(np.unique(cube_of_point(grid, origins, ball))) <= set(kept)  # the ball's cubes ran
+    # The kept cubes' candidates are the full run's, voxel for voxel.
+    key = lambda c: {tuple(v): p for v, p in zip(c.voxel_coords.tolist(), c.voxel_pair_probs[:, 0].tolist())}
+    a, b = key(full.cache), key(fast.cache)
+    assert b and set(b) <= set(a) and all(abs(a[v] - p) < 1e-6 for v, p in b.items())
+
+
+def test_a_run_whose_photos_have_no_backdrop_skips_nothing(tmp_path):
+    """The generated test scene (a noisy sky behind it): no view has a dark, even border, so
+    the test uses none and the run is the one without it."""
+    job = tiny_scene(tmp_path, voxel_size=0.06)
+    plain = reconstruct(job.with_config(threads=1, backdrop_hull=False))
+    default = reconstruct(job.with_config(threads=1))
+    assert default.report["backdrop_views"] == 0 and default.report["cubes_outside_hull"] == 0
+    assert np.array_equal(default.surface.points, plain.surface.points)
