@@ -1,16 +1,16 @@
 """No work where a dark backdrop shows: a silhouette test that skips cubes before the network.
 
 Turntable and studio captures (Middlebury's dino and temple, an object on black velvet, a
-render against a dark world) show the object against an even, dark backdrop. Whatever lies
+render against a dark world) show the object against a dark backdrop. Whatever lies
 inside a cube projects, in every view, onto a pixel that shows either it or whatever hides
 it, and neither is backdrop. So a cube whose core, seen from one view, falls wholly inside
 that view's picture and onto backdrop pixels only holds no surface: the visual hull, one
 view at a time, without drawing a silhouette.
 
-Which views can tell: those whose border ring is dark and even (the 99.9th percentile of its
-brightest channel at most DARK_LEVEL, and within EVEN_SPREAD of its median). A view where
-the object crosses the border, a bright or textured background, or a dim photo of a room
-fails that and carves nothing. In a view that can tell, a pixel is backdrop when its
+Which views can tell: those whose border ring is dark throughout (the 99.9th percentile of
+its brightest channel at most DARK_LEVEL) and that show something brighter. A view where the
+object crosses the border, a bright or textured background, or a black picture fails that
+and carves nothing. In a view that can tell, a pixel is backdrop when its
 brightest channel stays within FOREGROUND_MARGIN of the ring's 99.9th percentile; the test
 rectangle is the core's projected box grown by GROW_PX pixels, so a surface point next to
 the core's faces or blurred into the backdrop still keeps the cube.
@@ -27,8 +27,6 @@ from .geometry.volume import VoxelGrid, cube_margin
 
 DARK_LEVEL = 60
 """Brightest channel (0–255) that the border ring's 99.9th percentile may reach."""
-EVEN_SPREAD = 30
-"""How far the ring's 99.9th percentile may lie above its median (an even backdrop)."""
 FOREGROUND_MARGIN = 10
 """A pixel brighter than the ring's 99.9th percentile by more than this is not backdrop."""
 RING_FRACTION = 0.03
@@ -41,7 +39,7 @@ MIN_FOREGROUND = 0.002
 
 @dataclass(frozen=True)
 class Backdrop:
-    """What one view's border says: whether its backdrop is dark and even, and the level a
+    """What one view's border says: whether its backdrop is dark, and the level a
     pixel must pass to be something else."""
 
     usable: bool
@@ -58,7 +56,7 @@ def backdrop_of(image: np.ndarray) -> Backdrop:
     bright = image.max(axis=2)
     ring = np.concatenate([bright[:b].ravel(), bright[-b:].ravel(), bright[b:-b, :b].ravel(), bright[b:-b, -b:].ravel()])
     med, p999 = (float(v) for v in np.percentile(ring, [50, 99.9]))
-    usable = p999 <= DARK_LEVEL and p999 - med <= EVEN_SPREAD
+    usable = p999 <= DARK_LEVEL
     level = p999 + FOREGROUND_MARGIN
     if usable and (bright > level).mean() < MIN_FOREGROUND:
         usable = False

@@ -1,4 +1,4 @@
-"""The backdrop test: cubes that a view sees wholly on a dark, even backdrop are skipped
+"""The backdrop test: cubes that a view sees wholly on a dark backdrop are skipped
 (backdrop_hull.py), and nothing else is."""
 import numpy as np
 import pytest
@@ -71,7 +71,7 @@ def test_the_cubes_around_an_object_on_a_dark_backdrop_are_skipped_and_its_own_a
 
 
 @pytest.mark.parametrize("what", ["bright", "textured", "object on the border", "nothing in view"])
-def test_views_without_a_dark_even_backdrop_skip_nothing(what):
+def test_views_without_a_dark_backdrop_skip_nothing(what):
     cams = ring_cameras()
     grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
     origins = tile_cubes(grid, 32)
@@ -79,7 +79,7 @@ def test_views_without_a_dark_even_backdrop_skip_nothing(what):
     rng = np.random.default_rng(3)
     if what == "bright":  # a grey world behind the object, as most of the suite's renders
         photos = photos_of(obj, cams, backdrop=150)
-    elif what == "textured":  # a dim room: dark on average, but not even
+    elif what == "textured":  # a dim room: dark on average, brighter things in the border
         photos = [np.maximum(p, rng.integers(0, 2 * DARK_LEVEL, p.shape).astype(np.uint8)) for p in photos_of(obj, cams)]
     elif what == "object on the border":  # the object fills the picture and crosses its border
         photos = photos_of(sphere_points([0, 0, 0], 5.0, n=40000), cams, radius=4)
@@ -137,7 +137,7 @@ def test_a_run_on_a_dark_backdrop_skips_the_air_before_the_network(tmp_path):
 
 
 def test_a_run_whose_photos_have_no_backdrop_skips_nothing(tmp_path):
-    """The generated test scene (a noisy sky behind it): no view has a dark, even border, so
+    """The generated test scene (a noisy sky behind it): no view has a dark border, so
     the test uses none and the run is the one without it."""
     job = tiny_scene(tmp_path, voxel_size=0.06)
     plain = reconstruct(job.with_config(threads=1, backdrop_hull=False))
