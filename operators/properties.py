@@ -67,6 +67,12 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
                     "(much more complete, 1.4–1.7× the time; off for a quick look)",
         default=RunConfig.visibility_pass,
     )
+    backdrop_hull: BoolProperty(
+        name="Skip Dark Backdrop",
+        description="Skip, before the network, the parts of the volume that some photo shows only as a dark "
+                    "backdrop (a turntable or studio shot); photos without a dark border skip nothing",
+        default=RunConfig.backdrop_hull,
+    )
     scene_up: EnumProperty(
         name="Scene Up",
         description="The scene's up direction, which SurfaceNet (trained on scenes standing on a ground) takes "

@@ -56,7 +56,7 @@ class SceneRun:
 def options_from_scene(scene) -> SceneRun:
     s = scene.surfacenet
     config = RunConfig(params=live.params_of(s), cube_size=int(s.cube_size), visibility_pass=bool(s.visibility_pass),
-                       up=str(s.scene_up))
+                       backdrop_hull=bool(s.backdrop_hull), up=str(s.scene_up))
     return SceneRun(
         voxel_size=float(s.voxel_size), config=config,
         volume=s.volume_object, use_frusta=s.volume_mode == "FRUSTA", selected_only=bool(s.use_selected_cameras),

@@ -102,6 +102,7 @@ class SURFACENET_PT_main(_SidebarPanel, bpy.types.Panel):
         col.row().prop(s, "cube_size", expand=True)
         col.prop(s, "use_selected_cameras")
         col.prop(s, "visibility_pass")
+        col.prop(s, "backdrop_hull")
         col.prop(s, "scene_up")
         lines, error = _grid_summary(scene)
         box = layout.box()
