@@ -4,8 +4,11 @@ Turntable and studio captures (Middlebury's dino and temple, an object on black 
 render against a dark world) show the object against a dark backdrop. Whatever lies
 inside a cube projects, in every view, onto a pixel that shows either it or whatever hides
 it, and neither is backdrop. So a cube whose core, seen from one view, falls wholly inside
-that view's picture and onto backdrop pixels only holds no surface: the visual hull, one
-view at a time, without drawing a silhouette.
+that view's picture and onto backdrop pixels only holds no surface, and neither does a
+voxel that one view shows on the backdrop: the visual hull, one view at a time, without
+drawing a silhouette. The pipeline skips such cubes before the network and drops such
+candidate voxels before they reach the cache, so that the floaters the network finds in a
+black, textureless backdrop (photo-consistent everywhere) never become points.
 
 Which views can tell: those whose border ring is dark throughout (the 99.9th percentile of
 its brightest channel at most DARK_LEVEL) and that show something brighter. A view where the
@@ -39,8 +42,8 @@ MIN_FOREGROUND = 0.002
 
 @dataclass(frozen=True)
 class Backdrop:
-    """What one view's border says: whether its backdrop is dark, and the level a
-    pixel must pass to be something else."""
+    """What one view's border says: whether its backdrop is dark, and the level a pixel must
+    pass to be something else."""
 
     usable: bool
     level: float
@@ -68,6 +71,62 @@ def foreground(image: np.ndarray, backdrop: Backdrop) -> np.ndarray:
     return image.max(axis=2) > backdrop.level
 
 
+def _summed_area(mask: np.ndarray) -> np.ndarray:
+    """(H + 1, W + 1) int64: sat[i, j] = mask[:i, :j].sum()."""
+    sat = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), np.int64)
+    sat[1:, 1:] = mask.cumsum(0).cumsum(1)
+    return sat
+
+
+def _box_count(sat: np.ndarray, v0, u0, v1, u1):
+    """Pixels set in rows [v0, v1) × columns [u0, u1) (arrays of int64, clipped to the picture)."""
+    return sat[v1, u1] - sat[v0, u1] - sat[v1, u0] + sat[v0, u0]
+
+
+def grow(mask: np.ndarray, r: int) -> np.ndarray:
+    """(H, W) bool: set where mask is set within r pixels (a (2r + 1)² square)."""
+    h, w = mask.shape
+    sat = _summed_area(mask)
+    v, u = np.arange(h)[:, None], np.arange(w)[None, :]
+    return _box_count(sat, np.clip(v - r, 0, h), np.clip(u - r, 0, w), np.clip(v + r + 1, 0, h),
+                      np.clip(u + r + 1, 0, w)) > 0
+
+
+@dataclass
+class BackdropViews:
+    """The views that can tell backdrop from the rest, each with where its photo shows
+    anything but backdrop (grown by GROW_PX)."""
+
+    cameras: list
+    """Those views' cameras, at their photos' sizes."""
+    seen: list
+    """(H, W) bool per view: not backdrop, or within GROW_PX of something that is not."""
+    views: int
+    """Views of the job, usable or not."""
+
+    def on_backdrop(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) world points → (N,) bool: some view shows the point on its backdrop."""
+        out = np.zeros(len(points), bool)
+        for cam, seen in zip(self.cameras, self.seen):
+            uv, depth = cam.project(points)
+            u, v = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+            ok = (depth > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+            out[ok] |= ~seen[v[ok].astype(np.int64), u[ok].astype(np.int64)]
+        return out
+
+
+def backdrop_views(cameras, images) -> BackdropViews | None:
+    """The job's cameras and photos (H, W, 3) uint8 at the cameras' sizes → the views with a
+    dark backdrop, or None when no view has one."""
+    cams, seen = [], []
+    for cam, img in zip(cameras, images):
+        bd = backdrop_of(img)
+        if bd.usable:
+            cams.append(cam)
+            seen.append(grow(foreground(img, bd), GROW_PX))
+    return BackdropViews(cams, seen, len(cameras)) if cams else None
+
+
 def _core_corners(grid: VoxelGrid, origins: np.ndarray, cube_size: int) -> np.ndarray:
     """(C, 8, 3) world corners of each cube's core (its output voxels' extent)."""
     m = cube_margin(cube_size)
@@ -78,32 +137,19 @@ def _core_corners(grid: VoxelGrid, origins: np.ndarray, cube_size: int) -> np.nd
     return np.where(bits[None], hi[:, None], lo[:, None])
 
 
-def cubes_outside_hull(cameras, images, grid: VoxelGrid, origins: np.ndarray, cube_size: int) -> tuple[np.ndarray, dict]:
-    """(C,) bool: the cubes (origins as volume.tile_cubes makes them) whose core some usable
-    view sees wholly as backdrop; and what the test found (views used, their levels).
-
-    cameras: the job's Cameras; images: their photos (H, W, 3) uint8 at the cameras' sizes."""
+def cubes_outside_hull(views: BackdropViews, grid: VoxelGrid, origins: np.ndarray, cube_size: int) -> np.ndarray:
+    """(C,) bool: the cubes (origins as volume.tile_cubes makes them) whose core one of the
+    views sees wholly inside its picture and on its backdrop."""
     corners = _core_corners(grid, origins, cube_size).reshape(-1, 3)
     outside = np.zeros(len(origins), bool)
-    used = []
-    for cam, img in zip(cameras, images):
-        bd = backdrop_of(img)
-        if not bd.usable:
-            continue
-        used.append(cam.name)
-        fg = foreground(img, bd)
-        # Summed-area table: the foreground pixels of any rectangle in four lookups.
-        sat = np.zeros((fg.shape[0] + 1, fg.shape[1] + 1), np.int64)
-        sat[1:, 1:] = fg.cumsum(0).cumsum(1)
+    for cam, seen in zip(views.cameras, views.seen):
+        sat = _summed_area(seen)
         uv, depth = cam.project(corners)
         uv, depth = uv.reshape(-1, 8, 2), depth.reshape(-1, 8)
-        u0 = np.floor(uv[..., 0].min(1)) - GROW_PX
-        u1 = np.ceil(uv[..., 0].max(1)) + GROW_PX
-        v0 = np.floor(uv[..., 1].min(1)) - GROW_PX
-        v1 = np.ceil(uv[..., 1].max(1)) + GROW_PX
+        u0, u1 = np.floor(uv[..., 0].min(1)), np.ceil(uv[..., 0].max(1))
+        v0, v1 = np.floor(uv[..., 1].min(1)), np.ceil(uv[..., 1].max(1))
         inside = (depth.min(1) > 0) & (u0 >= 0) & (v0 >= 0) & (u1 <= cam.width) & (v1 <= cam.height)
-        r = np.stack([np.clip(v0, 0, cam.height), np.clip(u0, 0, cam.width),
-                      np.clip(v1, 0, cam.height), np.clip(u1, 0, cam.width)], 1).astype(np.int64)
-        n_fg = sat[r[:, 2], r[:, 3]] - sat[r[:, 0], r[:, 3]] - sat[r[:, 2], r[:, 1]] + sat[r[:, 0], r[:, 1]]
-        outside |= inside & (n_fg == 0)
-    return outside, {"views_used": len(used), "views": len(cameras), "cubes_outside": int(outside.sum())}
+        box = [np.clip(x, 0, lim).astype(np.int64) for x, lim in ((v0, cam.height), (u0, cam.width),
+                                                                  (v1, cam.height), (u1, cam.width))]
+        outside |= inside & (_box_count(sat, *box) == 0)
+    return outside

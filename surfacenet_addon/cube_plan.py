@@ -33,6 +33,9 @@ class JobPlan:
     """plan_cubes' (grid, origins, pairs, weights, counts)."""
     pairs: object
     """plan_job_pairs' PairPlan for those cubes."""
+    backdrop: object = None
+    """The backdrop test's views (backdrop_hull.BackdropViews) or None: the second run drops
+    the same candidates."""
 
 
 def plan_cubes(job: Job, rule: PairRule):

@@ -44,7 +44,7 @@ from .io.ply import write_ply
 from .io.output_paths import write_set
 from .view_selection.geometric import PairRule
 from .empty_space import CoarsePass, cubes_near_points, occupied_points
-from .backdrop_hull import cubes_outside_hull
+from .backdrop_hull import backdrop_views, cubes_outside_hull
 from .geometry.volume import core_mask, cube_margin
 from .network.inference import optimise
 from .network.network_frame import InFrame, camera_up, choose_frame
@@ -174,6 +174,8 @@ class RunPlan:
     rule: PairRule
     images: list | None = None
     """The photos at full size when the plan decoded them (the backdrop test), else None."""
+    backdrop: object = None
+    """The backdrop test's views (backdrop_hull.BackdropViews), or None: no candidate is dropped."""
 
 
 def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunPlan:
@@ -185,19 +187,21 @@ def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunP
     planned = inputs.first_pass.plan if inputs.first_pass is not None else None
     cubes = planned.cubes if planned is not None else plan_cubes(job, rule)
     grid, origins, pairs, weights, counts = cubes
-    images = None
+    images, backdrop = None, planned.backdrop if planned is not None else None
     if planned is None and job.config.backdrop_hull and len(origins):
         images = _load_views(job)
-        outside, found = cubes_outside_hull(job.cameras, images, grid, origins, job.cube_size)
-        if found["views_used"]:
-            log(f"backdrop test: {found['cubes_outside']} of {len(origins)} cubes fall on the dark backdrop "
-                f"of one of {found['views_used']} views")
-        if outside.all():  # every cube on backdrop says the test misread the photos: run them all
-            log("backdrop test: every cube falls on the backdrop; running every cube")
-        elif outside.any():
-            origins, pairs, weights = origins[~outside], pairs[~outside], weights[~outside]
-        counts = {**counts, "cubes_outside_hull": int(outside.sum()) if not outside.all() else 0,
-                  "backdrop_views": found["views_used"]}
+        backdrop = backdrop_views(job.cameras, images)
+        outside = np.zeros(len(origins), bool)
+        if backdrop is not None:
+            outside = cubes_outside_hull(backdrop, grid, origins, job.cube_size)
+            log(f"backdrop test: {len(backdrop.cameras)} of {backdrop.views} views have a dark backdrop; "
+                f"{int(outside.sum())} of {len(origins)} cubes fall on it")
+        if outside.all():  # every cube on the backdrop: the test misread the photos, it decides nothing
+            log("backdrop test: every cube falls on the backdrop; running every cube, dropping no voxel")
+            outside, backdrop = np.zeros(len(origins), bool), None
+        origins, pairs, weights = origins[~outside], pairs[~outside], weights[~outside]
+        counts = {**counts, "cubes_outside_hull": int(outside.sum()),
+                  "backdrop_views": len(backdrop.cameras) if backdrop is not None else 0}
         cubes = (grid, origins, pairs, weights, counts)
     if planned is None and inputs.occupied_points is not None:
         pad = (job.config.coarse or CoarsePass()).pad
@@ -225,7 +229,7 @@ def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunP
     clock.lap("select", t0)
     log(f"{counts['cubes_in_volume']} cubes in the volume, {len(origins)} seen by a view pair")
     return RunPlan(cubes=cubes, planned=planned, cameras=cameras, footprints=footprints, need=need, budget=budget,
-                   rule=rule, images=images)
+                   rule=rule, images=images, backdrop=backdrop)
 
 
 @dataclass
@@ -323,7 +327,7 @@ def choose_pairs(job: Job, plan: RunPlan, rt: Runtime, inputs: PassInputs, log, 
     else:
         pair_plan = plan_job_pairs(plan.cameras, rt.workers[0][2], grid, origins, s, nv, (pairs, weights), cfg.pairs,
                                    cfg.fusion, cfg.rejection, cfg.view_pair_weights, plan.rule, log)
-    job_plan = JobPlan(cubes=plan.cubes, pairs=pair_plan)
+    job_plan = JobPlan(cubes=plan.cubes, pairs=pair_plan, backdrop=plan.backdrop)
     keep = pair_plan.keep
     origins, pairs, weights = origins[keep], pair_plan.pairs[keep], pair_plan.weights[keep]
     if inputs.pair_slots is not None and inputs.pair_slots < nv:
@@ -348,6 +352,8 @@ class LoopResult:
     """Bytes the spool held."""
     cube_done: np.ndarray
     """(C,) the network ran on the cube here or in the first run (False: another shard's)."""
+    on_backdrop: int
+    """Candidate voxels dropped because a view shows them on its dark backdrop."""
     t_cache: float
     """When the read-back began (the extract stage's clock)."""
 
@@ -379,6 +385,7 @@ def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inpu
     # spool is on disk until then: the larger of the two bounds the running check.
     held = kept.held if kept else 0
     progress("network", 0, n_mine)
+    on_backdrop = 0
 
     def run_batch(j, bi):
         model_j, rt_j, views_j = workers[j % len(workers)]
@@ -400,6 +407,13 @@ def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inpu
                     continue
                 local, probs, colors = cand
                 coords = (origins[c] + local).astype(np.int32)
+                if plan.backdrop is not None:  # floaters in a dark backdrop: never candidates
+                    keep = ~plan.backdrop.on_backdrop(grid.centers(coords))
+                    on_backdrop += int((~keep).sum())
+                    if not keep.all():
+                        local, probs, colors, coords = local[keep], probs[keep], colors[keep], coords[keep]
+                    if not len(local):
+                        continue
                 spool.append(
                     coords=coords,
                     cube=np.full(len(local), c, np.int32),
@@ -422,7 +436,7 @@ def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inpu
 
         t0 = time.perf_counter()
         rows, spooled = spool.read(), spool.nbytes
-    return LoopResult(rows=rows, spooled=spooled, cube_done=cube_done, t_cache=t0)
+    return LoopResult(rows=rows, spooled=spooled, cube_done=cube_done, on_backdrop=on_backdrop, t_cache=t0)
 
 
 def assemble_cache(job: Job, plan: RunPlan, chosen: ChosenPairs, loop: LoopResult) -> ResultCache:
@@ -466,6 +480,7 @@ def run_report(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, loop: 
         **({"visibility_pass": {"cubes_repaired": int(chosen.repaired.sum()), "cubes_reused": int(chosen.reused.sum())}}
            if chosen.repaired is not None else {}),
         "cubes_processed": int(loop.cube_done.sum()),
+        **({"candidates_on_backdrop": loop.on_backdrop} if job.config.backdrop_hull else {}),
         "shard": list(job.config.shard),
         "view_pairs": int((chosen.weights > 0).sum()),
         "candidate_voxels": int(len(cache.voxel_coords)),

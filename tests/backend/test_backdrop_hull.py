@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from surfacenet_addon.backdrop_hull import DARK_LEVEL, backdrop_of, cubes_outside_hull
+from surfacenet_addon.backdrop_hull import DARK_LEVEL, GROW_PX, backdrop_of, backdrop_views, cubes_outside_hull, grow
 from surfacenet_addon.geometry.camera import Camera
 from surfacenet_addon.geometry.volume import cube_margin, make_grid, tile_cubes
 from surfacenet_addon.job import Job
@@ -63,10 +63,15 @@ def test_the_cubes_around_an_object_on_a_dark_backdrop_are_skipped_and_its_own_a
     grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)  # 80³ voxels: 4³ cubes of 26-voxel cores
     origins = tile_cubes(grid, 32)
     obj = sphere_points([0.3, -0.2, 0.1], 0.5)
-    outside, found = cubes_outside_hull(cams, photos_of(obj, cams), grid, origins, 32)
+    views = backdrop_views(cams, photos_of(obj, cams))
+    assert views is not None and len(views.cameras) == views.views == len(cams)
+    outside = cubes_outside_hull(views, grid, origins, 32)
     holding = np.unique(cube_of_point(grid, origins, obj))
-    assert found["views_used"] == len(cams) and found["cubes_outside"] == outside.sum()
     assert not outside[holding].any()  # the object's cubes are never skipped
+    assert not views.on_backdrop(obj).any()  # nor its points dropped
+    air = np.random.default_rng(2).uniform(-2, 2, (2000, 3))
+    far = np.linalg.norm(air - [0.3, -0.2, 0.1], axis=1) > 1.5
+    assert views.on_backdrop(air[far]).mean() > 0.9
     assert outside.sum() >= len(origins) // 2  # most of a loose box is air on the backdrop
 
 
@@ -85,8 +90,7 @@ def test_views_without_a_dark_backdrop_skip_nothing(what):
         photos = photos_of(sphere_points([0, 0, 0], 5.0, n=40000), cams, radius=4)
     else:  # a black picture: nothing in it can be told from the backdrop
         photos = [np.full((H, W, 3), 5, np.uint8) for _ in cams]
-    outside, found = cubes_outside_hull(cams, photos, grid, origins, 32)
-    assert found["views_used"] == 0 and not outside.any()
+    assert backdrop_views(cams, photos) is None
     assert not backdrop_of(photos[0]).usable
 
 
@@ -96,7 +100,7 @@ def test_a_cube_partly_outside_a_view_is_not_skipped_by_that_view():
     grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
     origins = tile_cubes(grid, 32)
     photos = photos_of(sphere_points([0, 0, 0], 0.2), cams)
-    outside, _ = cubes_outside_hull(cams, photos, grid, origins, 32)
+    outside = cubes_outside_hull(backdrop_views(cams, photos), grid, origins, 32)
     m = cube_margin(32)
     corners = grid.origin + (origins[:, None] + m - 0.5 + 26 * np.array(
         [[(k >> a) & 1 for a in range(3)] for k in range(8)])[None]) * grid.voxel_size
@@ -126,14 +130,23 @@ def test_a_run_on_a_dark_backdrop_skips_the_air_before_the_network(tmp_path):
     skipped = fast.report["cubes_outside_hull"]
     assert "cubes_outside_hull" not in full.report and fast.report["backdrop_views"] == len(cams)
     assert skipped > 0 and fast.report["cubes_processed"] + skipped == full.report["cubes_processed"]
+    # The candidates are the full run's, voxel for voxel, less those a view shows on the backdrop.
+    views = backdrop_views(cams, [cv2.imread(c.image_path)[:, :, ::-1] for c in cams])
+
+    def rows(c):  # (cube origin, voxel) → first pair's probability
+        org = c.cube_origins[c.voxel_cube]
+        return {(tuple(o), tuple(v)): p for o, v, p in zip(org.tolist(), c.voxel_coords.tolist(),
+                                                            c.voxel_pair_probs[:, 0].tolist())}
+
+    a, b = rows(full.cache), rows(fast.cache)
+    assert b and set(b) <= set(a) and all(abs(a[k] - p) < 1e-6 for k, p in b.items())
+    ran = {tuple(o) for o in fast.cache.cube_origins.tolist()}
     grid = make_grid(job.bbox, job.voxel_size)
-    origins = tile_cubes(grid, 32)
-    kept = np.unique(cube_of_point(grid, origins, fast.cache.origin + fast.cache.voxel_coords * fast.cache.voxel_size))
-    assert set(np.unique(cube_of_point(grid, origins, ball))) <= set(kept)  # the ball's cubes ran
-    # The kept cubes' candidates are the full run's, voxel for voxel.
-    key = lambda c: {tuple(v): p for v, p in zip(c.voxel_coords.tolist(), c.voxel_pair_probs[:, 0].tolist())}
-    a, b = key(full.cache), key(fast.cache)
-    assert b and set(b) <= set(a) and all(abs(a[v] - p) < 1e-6 for v, p in b.items())
+    assert {tuple(o) for o in tile_cubes(grid, 32)[np.unique(cube_of_point(grid, tile_cubes(grid, 32), ball))]} <= ran
+    dropped = np.array([v for (o, v) in set(a) - set(b) if o in ran])
+    assert views.on_backdrop(grid.centers(dropped)).all()
+    assert not views.on_backdrop(grid.centers(fast.cache.voxel_coords)).any()
+    assert fast.report["candidates_on_backdrop"] == len(dropped) > 0
 
 
 def test_a_run_whose_photos_have_no_backdrop_skips_nothing(tmp_path):
@@ -143,4 +156,30 @@ def test_a_run_whose_photos_have_no_backdrop_skips_nothing(tmp_path):
     plain = reconstruct(job.with_config(threads=1, backdrop_hull=False))
     default = reconstruct(job.with_config(threads=1))
     assert default.report["backdrop_views"] == 0 and default.report["cubes_outside_hull"] == 0
+    assert default.report["candidates_on_backdrop"] == 0
     assert np.array_equal(default.surface.points, plain.surface.points)
+
+
+def test_grow_sets_every_pixel_within_the_radius():
+    m = np.zeros((9, 11), bool)
+    m[4, 5] = m[0, 0] = True
+    g = grow(m, 2)
+    v, u = np.mgrid[:9, :11]
+    want = ((abs(v - 4) <= 2) & (abs(u - 5) <= 2)) | ((v <= 2) & (u <= 2))
+    assert np.array_equal(g, want) and np.array_equal(grow(m, 0), m)
+
+
+def test_a_point_next_to_the_object_in_the_picture_is_kept():
+    """A point projecting within GROW_PX pixels of a bright pixel is not on the backdrop."""
+    cams = ring_cameras(n=1)
+    img = np.full((H, W, 3), 8, np.uint8)
+    img[60, 80] = 200
+    img[:, :2] = 8
+    views = backdrop_views(cams, [img])
+    assert views is None  # one bright pixel is less than MIN_FOREGROUND of the picture
+    img[50:70, 70:90] = 200
+    views = backdrop_views(cams, [img])
+    c = cams[0]
+    ray = lambda u, v: c.center + 5.0 * (c.R.T @ np.linalg.solve(c.K, [u, v, 1.0]))
+    pts = np.array([ray(80.5, 60.5), ray(70.5 - GROW_PX, 60.5), ray(70.5 - GROW_PX - 2, 60.5), ray(10.5, 10.5)])
+    assert views.on_backdrop(pts).tolist() == [False, False, True, True]
