@@ -41,13 +41,20 @@ class BlenderScene(RenderedScene):
         return surface_voxels(centers, vox, self.triangles).reshape(-1)
 
 
-def list_scenes(root: str) -> list[str]:
-    """The finished scene folders of a dataset (those with meta.json), sorted."""
+def list_scenes(root: str, held_out: int = 0, which: str = "train") -> list[str]:
+    """The finished scene folders of a dataset (those with meta.json), sorted: with held_out
+    = n > 0, which="train" leaves out every n-th scene (scene_NNNNNN with NNNNNN % n ==
+    n − 1), which="held_out" gives only those; a name without a number is a training scene."""
     if not os.path.isdir(root):
         raise FileNotFoundError(f"Blender training data folder {root!r} does not exist "
                                 "(render it with datagen/render_dataset.py)")
     names = sorted(n for n in os.listdir(root) if n.startswith("scene_") and os.path.exists(os.path.join(root, n, "meta.json")))
-    return [os.path.join(root, n) for n in names]
+
+    def is_held_out(name: str) -> bool:
+        number = name[len("scene_"):]
+        return held_out > 0 and number.isdigit() and int(number) % held_out == held_out - 1
+
+    return [os.path.join(root, n) for n in names if is_held_out(n) == (which == "held_out")]
 
 
 def load_scene(folder: str) -> BlenderScene:
@@ -132,14 +139,15 @@ def surface_voxels(centers: torch.Tensor, vox: float, triangles: torch.Tensor) -
 
 class BlenderPool:
     """The Blender scenes held at a given step, like train.ScenePool for the renderer: a
-    pure function of the step and of the dataset's scene list when the pool was made (a
-    resumed run that finds more scenes draws from more). Scene k of the stream is folder
+    pure function of the step and of the dataset's training scenes when the pool was made (a
+    resumed run that finds more scenes draws from more; held-out scenes never). Scene k of the stream is folder
     perm_e[k mod n] with perm_e a seeded permutation per epoch e = k // n."""
 
-    def __init__(self, root: str, seed: int, rank: int, pool: int, refresh: int):
-        self.folders = list_scenes(root)
+    def __init__(self, root: str, seed: int, rank: int, pool: int, refresh: int, held_out: int = 0):
+        self.folders = list_scenes(root, held_out)
         if not self.folders:
-            raise FileNotFoundError(f"{root!r} holds no finished Blender scenes")
+            raise FileNotFoundError(f"{root!r} holds no finished Blender training scenes"
+                                    + (f" (every {held_out}th is held out)" if held_out else ""))
         self.seed, self.rank, self.pool, self.refresh = seed, rank, pool, refresh
         self.cache: dict[int, BlenderScene] = {}
         self.load_s = 0.0

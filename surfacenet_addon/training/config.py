@@ -74,8 +74,12 @@ class TrainConfig:
     """Folder of Blender/Cycles training scenes (datagen/render_dataset.py); "" = none."""
     blender_mix: float = 0.0
     """Fraction of the training cubes drawn from blender_data (each cube of a batch is a
-    Blender cube with this probability; 0 = torch renderer only, 1 = Blender only). The
-    validation cubes stay the renderer's."""
+    Blender cube with this probability; 0 = torch renderer only, 1 = Blender only)."""
+    blender_held_out: int = 10
+    """Every n-th Blender scene (by the number in its folder's name, scene_NNNNNN with
+    NNNNNN % n == n − 1) is held out: never a training scene. When blender_mix > 0 and some
+    are rendered, the validation cubes come from them instead of the renderer's, so the
+    trainer's metrics and best.pt speak of the users' domain. 0: none held out."""
     sample: SampleConfig = field(default_factory=SampleConfig)
     """How cubes and view pairs are drawn."""
 
@@ -100,6 +104,8 @@ class TrainConfig:
         cfg = cls(**d, sample=SampleConfig(**sample))
         if not 0.0 <= cfg.blender_mix <= 1.0:
             raise ValueError(f"blender_mix must be in [0, 1], not {cfg.blender_mix}")
+        if cfg.blender_held_out < 0:
+            raise ValueError(f"blender_held_out must be ≥ 0, not {cfg.blender_held_out}")
         if cfg.blender_mix > 0 and not cfg.blender_data:
             raise ValueError("blender_mix > 0 needs blender_data (a folder of datagen/render_dataset.py scenes)")
         return cfg

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from ..network.runtime import choose_runtime
 from ..network.surfacenet import SurfaceNet, SurfaceNetConfig
 from ..network.weights import load_weights, save_weights
-from .blender_samples import BlenderPool
+from .blender_samples import BlenderPool, list_scenes, load_scene
 from .config import TrainConfig
 from .samples import RenderedScene, SampleConfig, augmented_views, cube_inputs, make_batch, make_scene, sample_cube
 
@@ -101,7 +101,8 @@ class ScenePool:
         self.cache: dict[int, RenderedScene] = {}
         self.render_s = 0.0
         # Blender/Cycles scenes from disk, for the blender_mix share of the cubes
-        self.blender = BlenderPool(cfg.blender_data, cfg.seed, rank, cfg.pool, cfg.refresh) if cfg.blender_mix > 0 else None
+        self.blender = (BlenderPool(cfg.blender_data, cfg.seed, rank, cfg.pool, cfg.refresh, cfg.blender_held_out)
+                        if cfg.blender_mix > 0 else None)
 
     def at(self, step: int) -> list[RenderedScene]:
         last = step // self.cfg.refresh + self.cfg.pool
@@ -165,15 +166,31 @@ def batches(trainer, workers: int):
     yield from torch.utils.data.DataLoader(ds, batch_size=None, num_workers=workers, prefetch_factor=2)
 
 
+def held_out_blender_scenes(cfg: TrainConfig) -> list[str]:
+    """The Blender scenes the validation draws from (blender_samples.list_scenes, held out),
+    or [] when the run draws no Blender cubes or none is held out."""
+    if cfg.blender_mix <= 0 or not cfg.blender_data or cfg.blender_held_out <= 0:
+        return []
+    return list_scenes(cfg.blender_data, cfg.blender_held_out, which="held_out")
+
+
 def validation_set(cfg: TrainConfig, device="cpu", per_scene: int = 4, first_seed: int = VAL_SEED):
-    """cfg.val_cubes fixed held-out cubes from validation scenes (seeds first_seed + i; every
+    """cfg.val_cubes fixed held-out cubes: from the held-out Blender scenes when the run has
+    some (held_out_blender_scenes, taken in turn, scene i's cubes drawn with seed
+    first_seed + i), else from validation scenes of the renderer (seeds first_seed + i; every
     seed ≥ 10⁹ is a validation seed, never used for training; other tools take their own
     range above the trainer's): x (N, val_pairs, 6, s, s, s) float16, label, mask (N, s, s, s)."""
     scfg = SampleConfig(**{**cfg.sample.__dict__, "n_pairs": cfg.val_pairs})
+    held = held_out_blender_scenes(cfg)
     xs, labels, masks = [], [], []
     i = 0
     while sum(len(x) for x in xs) < cfg.val_cubes:
-        rs = make_scene(first_seed + i, scfg, device)
+        if held:
+            if i >= 20 * len(held):
+                raise ValueError(f"the held-out Blender scenes of {cfg.blender_data} yield no validation cubes")
+            rs = load_scene(held[i % len(held)])  # one at a time: a scene's photos and depth maps are large
+        else:
+            rs = make_scene(first_seed + i, scfg, device)
         gen = torch.Generator().manual_seed(first_seed + i)
         cubes = [c for c in (sample_cube(rs, scfg, gen) for _ in range(per_scene)) if c is not None]
         cubes = cubes[: cfg.val_cubes - sum(len(x) for x in xs)]
@@ -513,7 +530,10 @@ def main(argv: list[str]) -> int:
     if rank == 0:
         t0 = time.time()
         val = validation_set(cfg, trainer.data_device)
-        log(f"validation set: {len(val[0])} cubes in {time.time() - t0:.0f} s; trivial predictors {json.dumps(trivial_baselines(val, cfg))}")
+        held = held_out_blender_scenes(cfg)
+        source = f"{len(held)} held-out Blender scenes" if held else "the renderer's validation scenes"
+        log(f"validation set: {len(val[0])} cubes from {source} in {time.time() - t0:.0f} s; "
+            f"trivial predictors {json.dumps(trivial_baselines(val, cfg))}")
     fit(trainer, cfg.steps, None if distributed else args.max_minutes, val, args.workers)
     if distributed:
         import torch.distributed as dist

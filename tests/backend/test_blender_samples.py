@@ -198,3 +198,26 @@ def test_config_checks_the_mix():
         TrainConfig.from_dict({**TrainConfig().to_dict(), "blender_mix": 1.5, "blender_data": "x"})
     with pytest.raises(FileNotFoundError, match="does not exist"):
         BlenderPool("/nonexistent/blender_data", 0, 0, 2, 4)
+
+
+def test_held_out_scenes_are_never_trained_on_and_are_what_the_validation_draws(dataset):
+    from surfacenet_addon.training.blender_samples import list_scenes
+    from surfacenet_addon.training.train import ScenePool, held_out_blender_scenes, validation_set
+
+    root, _ = dataset
+    cfg = TrainConfig(batch=2, pool=2, refresh=4, blender_data=root, blender_mix=1.0, blender_held_out=2,
+                      val_cubes=6, val_pairs=2)
+    cfg.sample = S.SampleConfig(s=16, n_pairs=2)
+    # scene_000001 (1 % 2 == 1) is held out, scene_000000 trains.
+    assert [os.path.basename(f) for f in list_scenes(root, 2)] == ["scene_000000"]
+    assert held_out_blender_scenes(cfg) == [os.path.join(root, "scene_000001")]
+    pool = ScenePool(cfg, 0)
+    assert pool.blender.folders == [os.path.join(root, "scene_000000")]
+    assert {pool.blender.folder(k) for k in range(20)} == {os.path.join(root, "scene_000000")}
+    x, label, mask = validation_set(cfg)
+    assert x.shape == (6, 2, 6, 16, 16, 16) and label.shape == mask.shape == (6, 16, 16, 16)
+    # Without Blender cubes in the run, or with nothing held out, the renderer's scenes validate.
+    assert held_out_blender_scenes(TrainConfig(blender_data=root, blender_mix=0.0, blender_held_out=2)) == []
+    assert held_out_blender_scenes(TrainConfig(blender_data=root, blender_mix=1.0, blender_held_out=0)) == []
+    with pytest.raises(FileNotFoundError, match="held out"):
+        BlenderPool(root, 0, 0, 2, 4, held_out=1)  # every scene held out: nothing to train on
