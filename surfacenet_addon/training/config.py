@@ -80,6 +80,11 @@ class TrainConfig:
     NNNNNN % n == n − 1) is held out: never a training scene. When blender_mix > 0 and some
     are rendered, the validation cubes come from them instead of the renderer's, so the
     trainer's metrics and best.pt speak of the users' domain. 0: none held out."""
+    hard_per_step: int = 0
+    """Hard examples (hard_cubes.py): cubes of the hard pool added to each step's fresh
+    batch (0: none, the plain stream)."""
+    hard_pool: int = 16
+    """Highest-loss cubes the hard pool keeps (with hard_per_step > 0)."""
     sample: SampleConfig = field(default_factory=SampleConfig)
     """How cubes and view pairs are drawn."""
 
@@ -104,6 +109,9 @@ class TrainConfig:
         cfg = cls(**d, sample=SampleConfig(**sample))
         if not 0.0 <= cfg.blender_mix <= 1.0:
             raise ValueError(f"blender_mix must be in [0, 1], not {cfg.blender_mix}")
+        if cfg.hard_per_step < 0 or (cfg.hard_per_step > 0 and cfg.hard_pool < cfg.hard_per_step):
+            raise ValueError(f"hard_per_step must be ≥ 0 and at most hard_pool, not {cfg.hard_per_step} "
+                             f"(pool {cfg.hard_pool})")
         if cfg.blender_held_out < 0:
             raise ValueError(f"blender_held_out must be ≥ 0, not {cfg.blender_held_out}")
         if cfg.blender_mix > 0 and not cfg.blender_data:

@@ -28,6 +28,7 @@ from ..network.surfacenet import SurfaceNet, SurfaceNetConfig
 from ..network.weights import load_weights, save_weights
 from .blender_samples import BlenderPool, list_scenes, load_scene
 from .config import TrainConfig
+from .hard_cubes import HardCubes, per_cube_loss
 from .samples import RenderedScene, SampleConfig, augmented_views, cube_inputs, make_batch, make_scene, sample_cube
 
 CKPT_FORMAT = "surfacenet-train-checkpoint"
@@ -266,14 +267,28 @@ def make_optimizer(cfg: TrainConfig, model) -> torch.optim.Optimizer:
     return torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, nesterov=True, weight_decay=cfg.weight_decay)
 
 
-def train_step(model, opt, x, label, mask, cfg: TrainConfig, runtime, step: int, hours: float = 0.0) -> float:
+def train_step(model, opt, x, label, mask, cfg: TrainConfig, runtime, step: int, hours: float = 0.0,
+               hard: HardCubes | None = None) -> float:
+    """One SGD step on the batch, and on hard.take()'s cubes with it when there is a hard pool;
+    the batch (and the replayed cubes) then go back to the pool with their losses."""
     for g in opt.param_groups:
         g["lr"] = learning_rate(cfg, step, hours)
+    replay = hard.take() if hard is not None else None
+    n_fresh = len(x)
+    if replay is not None:
+        x = torch.cat([x, replay[0].to(x)])
+        label, mask = torch.cat([label, replay[1].to(label.device)]), torch.cat([mask, replay[2].to(mask.device)])
     p = fused_probability(model, x, runtime)
-    loss = balanced_bce(p, label.to(p.device), mask.to(p.device), cfg.pos_weight)
+    label, mask = label.to(p.device), mask.to(p.device)
+    loss = balanced_bce(p, label, mask, cfg.pos_weight)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     opt.step()
+    if hard is not None:
+        per_cube = per_cube_loss(p, label, mask, cfg.pos_weight)
+        hard.offer(x[:n_fresh], label[:n_fresh], mask[:n_fresh], per_cube[:n_fresh])
+        if replay is not None:
+            hard.offer(x[n_fresh:], label[n_fresh:], mask[n_fresh:], per_cube[n_fresh:], replay[3])
     return float(loss.detach())
 
 
@@ -299,6 +314,7 @@ class Trainer:
         data_dev = self.runtime.device
         self.pool = ScenePool(cfg, rank, data_dev)
         self.data_device = data_dev
+        self.hard = HardCubes(cfg.hard_pool, cfg.hard_per_step) if cfg.hard_per_step > 0 else None
 
     # checkpoints -------------------------------------------------------------------------
     def state(self) -> dict:
@@ -312,6 +328,7 @@ class Trainer:
             "elapsed_s": self.elapsed,
             "best_f": self.best_f,
             "torch_rng": torch.get_rng_state(),
+            **({"hard": self.hard.state_dict()} if self.hard is not None and len(self.hard) else {}),
         }
 
     def save(self, path: str) -> None:
@@ -327,6 +344,8 @@ class Trainer:
         self.opt.load_state_dict(st["optimizer"])
         self.step, self.samples, self.elapsed, self.best_f = st["step"], st["samples"], st["elapsed_s"], st["best_f"]
         torch.set_rng_state(st["torch_rng"])
+        if self.hard is not None and "hard" in st:
+            self.hard.load_state_dict(st["hard"])
 
     def init_from_weights(self, path: str) -> None:
         """Start from a weights file's network (same width), e.g. to fine-tune the shipped
@@ -347,7 +366,7 @@ class Trainer:
 
     def step_once(self) -> float:
         x, label, mask = self.next_batch()
-        loss = train_step(self.model, self.opt, x, label, mask, self.cfg, self.runtime, self.step)
+        loss = train_step(self.model, self.opt, x, label, mask, self.cfg, self.runtime, self.step, hard=self.hard)
         self.step += 1
         self.samples += self.cfg.batch * self.world
         return loss
@@ -376,7 +395,8 @@ def fit(trainer: Trainer, steps: int, max_minutes: float | None = None, val=None
         k, x, label, mask, render_s = next(stream)
         assert k == trainer.step, (k, trainer.step)
         t_data = time.time() - t0
-        loss = train_step(trainer.model, trainer.opt, x, label, mask, cfg, trainer.runtime, trainer.step, trainer.elapsed / 3600)
+        loss = train_step(trainer.model, trainer.opt, x, label, mask, cfg, trainer.runtime, trainer.step,
+                          trainer.elapsed / 3600, trainer.hard)
         trainer.step += 1
         trainer.samples += cfg.batch * trainer.world
         dt = time.time() - t0
