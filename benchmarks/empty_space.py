@@ -35,6 +35,7 @@ from surfacenet_addon.empty_space import CoarsePass  # noqa: E402
 from surfacenet_addon.run_config import RunConfig  # noqa: E402
 from surfacenet_addon.job import Job, Params, load_job  # noqa: E402
 from surfacenet_addon.pipeline import reconstruct  # noqa: E402
+from surfacenet_addon.io.ply import write_ply  # noqa: E402
 
 
 def lost_points(full: np.ndarray, fast: np.ndarray, voxel: float) -> np.ndarray:
@@ -100,7 +101,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-coarse", action="store_true", help="the backdrop test only, no coarse-pass rows")
     ap.add_argument("--object-threshold", type=int, default=None,
                     help="an object on a dark backdrop: split the lost points by whether they are on it")
-    ap.add_argument("--out", default=None, help="folder for the JSON summary")
+    ap.add_argument("--out", default=None, help="folder for the JSON summary and each run's points (full.ply, RUN_k.ply)")
     a = ap.parse_args(argv)
     job = job_of(a.dataset, a.format, a.voxel_size)
     job.visibility_pass = not a.no_visibility_pass
@@ -116,6 +117,9 @@ def main(argv=None) -> int:
     if a.object_threshold is not None:
         summary["full"]["on_object"] = on_object_share(fpts, job.cameras, a.object_threshold, voxel)
     print(f"full: {summary['full']}", flush=True)
+    if a.out:
+        os.makedirs(a.out, exist_ok=True)
+        write_ply(os.path.join(a.out, "full.ply"), fpts, full["rec"].surface.colors)
     settings = [("backdrop", None)]
     if not a.no_coarse:
         settings += [("backdrop+coarse", CoarsePass(factor=a.factor, threshold=float(t), pad=float(p), nv=a.coarse_nv))
@@ -138,6 +142,8 @@ def main(argv=None) -> int:
             row["on_object"] = on_object_share(pts, job.cameras, a.object_threshold, voxel)
         summary["runs"].append(row)
         print(row, flush=True)
+        if a.out:
+            write_ply(os.path.join(a.out, f"{name.replace('+', '_')}_{len(summary['runs'])}.ply"), pts, fast["rec"].surface.colors)
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "summary.json"), "w") as f:
