@@ -89,7 +89,7 @@ def run_settings(tau: float | None = None, gamma: float | None = None, nv: int |
                  args: list[str] | None = None) -> dict:
     """The settings every reconstruction of a scoring runs with (and its results' cache key):
     the product's defaults (validation.BASE) where not given, the visibility pass's first-run
-    pairs (the CLI's default, or what `args` say), and `args`, further CLI options (e.g.
+    pairs (the CLI's default, or what `args` say), whether the backdrop test runs, and `args`, further CLI options (e.g.
     ["--first-pass-nv", "2"]), left out when there are none. ValueError for a --first-pass-nv
     without a whole number after it."""
     s = dict(V.BASE)
@@ -102,6 +102,8 @@ def run_settings(tau: float | None = None, gamma: float | None = None, nv: int |
             raise ValueError(f"--cli: --first-pass-nv needs a number after it, got {' '.join(args)!r}")
         first = int(given[0])
     s["first_pass_nv"] = None if "--no-visibility-pass" in args else min(first or s["nv"], s["nv"])
+    # In the key, so that results from before the backdrop test are not taken for its own.
+    s["backdrop_hull"] = RunConfig.backdrop_hull and "--no-backdrop-hull" not in args
     if args:
         s["args"] = args
     return s

@@ -131,6 +131,7 @@ def test_cached_results_are_found_by_key_here_or_in_a_sibling(tmp_path):
     assert S.run_settings(nv=5)["first_pass_nv"] == min(RunConfig.first_pass_nv or 5, 5)
     assert S.run_settings(nv=5, args=["--first-pass-nv", "4"])["first_pass_nv"] == 4
     assert S.run_settings(args=["--no-visibility-pass"])["first_pass_nv"] is None
+    assert S.run_settings()["backdrop_hull"] is True and S.run_settings(args=["--no-backdrop-hull"])["backdrop_hull"] is False
     with pytest.raises(ValueError, match="first-pass-nv needs a number"):
         S.run_settings(args=["--first-pass-nv"])
 
