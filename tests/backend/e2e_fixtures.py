@@ -4,6 +4,7 @@ import os
 import numpy as np
 import torch
 
+from surfacenet_addon.geometry.camera import Camera
 from surfacenet_addon.job import Job, Params, load_job
 from surfacenet_addon.network.surfacenet import SurfaceNet, SurfaceNetConfig
 from surfacenet_addon.training.synthetic_scene import write_scene
@@ -29,3 +30,18 @@ def untrained_weights(root, width=0.25) -> str:
         torch.manual_seed(0)
         save_weights(path, SurfaceNet(SurfaceNetConfig(width=width)))
     return path
+
+
+def ring_cameras(n: int, radius: float, height: float, f: float, width: int, height_px: int) -> list[Camera]:
+    """n cameras on a ring of `radius` at `height` around the origin, each looking at it
+    (OpenCV convention: x right, y down, z forward), without images."""
+    cams = []
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        c = np.array([radius * np.cos(a), radius * np.sin(a), height])
+        fwd = -c / np.linalg.norm(c)
+        right = np.cross(fwd, [0, 0, 1.0])
+        right /= np.linalg.norm(right)
+        R = np.stack([right, np.cross(fwd, right), fwd])
+        cams.append(Camera(f"v{i}", [[f, 0, width / 2], [0, f, height_px / 2], [0, 0, 1]], R, -R @ c, width, height_px))
+    return cams

@@ -10,24 +10,14 @@ from surfacenet_addon.job import Job
 from surfacenet_addon.pipeline import reconstruct
 from surfacenet_addon.run_config import Params, RunConfig
 
-from e2e_fixtures import tiny_scene
+from e2e_fixtures import ring_cameras as fixture_ring, tiny_scene
 
 W, H = 160, 120
 
 
 def ring_cameras(n=6, dist=10.0):
-    """n cameras on a ring around the origin, looking at it (OpenCV convention)."""
-    cams = []
-    for k in range(n):
-        a = 2 * np.pi * k / n
-        eye = np.array([dist * np.cos(a), dist * np.sin(a), 1.5])
-        z = -eye / np.linalg.norm(eye)
-        x = np.cross(z, [0, 0, 1.0])
-        x /= np.linalg.norm(x)
-        y = np.cross(z, x)
-        R = np.stack([x, y, z])
-        cams.append(Camera(f"v{k}", [[150, 0, W / 2], [0, 150, H / 2], [0, 0, 1]], R, -R @ eye, W, H))
-    return cams
+    """n cameras on a ring around the origin, 1.5 above it, looking at it."""
+    return fixture_ring(n, dist, 1.5, 150, W, H)
 
 
 def photos_of(points, cams, backdrop=8, radius=2, rng=None):

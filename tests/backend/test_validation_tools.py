@@ -15,6 +15,8 @@ import pytest
 from benchmarks.evaluation import validation as V
 from surfacenet_addon.geometry.camera import Camera
 
+from e2e_fixtures import ring_cameras
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -198,17 +200,7 @@ def test_ablate_cache_rethresholds_without_the_network(tmp_path):
 
 
 def _ring_cameras(n=8, radius=4.0, size=200, f=300.0):
-    cams = []
-    for i in range(n):
-        a = 2 * math.pi * i / n
-        c = np.array([radius * math.cos(a), radius * math.sin(a), 1.0])
-        fwd = -c / np.linalg.norm(c)
-        right = np.cross(fwd, [0, 0, 1.0])
-        right /= np.linalg.norm(right)
-        down = np.cross(fwd, right)
-        R = np.stack([right, down, fwd])
-        cams.append(Camera(f"v{i}", [[f, 0, size / 2], [0, f, size / 2], [0, 0, 1]], R, -R @ c, size, size))
-    return cams
+    return ring_cameras(n, radius, 1.0, f, size, size)
 
 
 def _sphere_masks(cams, r=0.5):
