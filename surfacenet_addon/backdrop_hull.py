@@ -116,8 +116,9 @@ class BackdropViews:
 
 
 def backdrop_views(cameras, images) -> BackdropViews | None:
-    """The job's cameras and photos (H, W, 3) uint8 at the cameras' sizes → the views with a
-    dark backdrop, or None when no view has one."""
+    """The job's cameras and their photos (H, W, 3) uint8 at the cameras' sizes (any
+    iterable: a generator keeps one photo in memory at a time) → the views with a dark
+    backdrop, or None when no view has one."""
     cams, seen = [], []
     for cam, img in zip(cameras, images):
         bd = backdrop_of(img)

@@ -172,8 +172,6 @@ class RunPlan:
     """Bytes every run needs (memory_budget.estimate_memory)."""
     budget: float
     rule: PairRule
-    images: list | None = None
-    """The photos at full size when the plan decoded them (the backdrop test), else None."""
     backdrop: object = None
     """The backdrop test's views (backdrop_hull.BackdropViews), or None: no candidate is dropped."""
 
@@ -187,10 +185,10 @@ def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunP
     planned = inputs.first_pass.plan if inputs.first_pass is not None else None
     cubes = planned.cubes if planned is not None else plan_cubes(job, rule)
     grid, origins, pairs, weights, counts = cubes
-    images, backdrop = None, planned.backdrop if planned is not None else None
+    backdrop = planned.backdrop if planned is not None else None
     if planned is None and job.config.backdrop_hull and len(origins):
-        images = _load_views(job)
-        backdrop = backdrop_views(job.cameras, images)
+        # One photo at a time (the load stage decodes them again, shrunk): only the masks stay.
+        backdrop = backdrop_views(job.cameras, _iter_views(job))
         outside = np.zeros(len(origins), bool)
         if backdrop is not None:
             outside = cubes_outside_hull(backdrop, grid, origins, job.cube_size)
@@ -229,7 +227,7 @@ def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunP
     clock.lap("select", t0)
     log(f"{counts['cubes_in_volume']} cubes in the volume, {len(origins)} seen by a view pair")
     return RunPlan(cubes=cubes, planned=planned, cameras=cameras, footprints=footprints, need=need, budget=budget,
-                   rule=rule, images=images, backdrop=backdrop)
+                   rule=rule, backdrop=backdrop)
 
 
 @dataclass
@@ -263,12 +261,7 @@ def load_runtime(job: Job, plan: RunPlan, progress, clock: _Clock) -> Runtime:
         model, weights_meta = load_weights(job.weights, device="cpu")
     else:
         raise InputError(f"unknown method {cfg.method!r} (surfacenet or photo-consistency)")
-    if plan.images is not None:  # decoded by the plan's backdrop test: only shrink them
-        images = [shrink_image(im, cam) for im, cam in zip(plan.images, cameras)]
-        plan.images = None
-        progress("load", len(images), len(images))
-    else:
-        images = _load_views(job, progress, cameras)
+    images = _load_views(job, progress, cameras)
     K = np.stack([c.K for c in cameras])
     R = np.stack([c.R for c in cameras])
     t = np.stack([c.t for c in cameras])
@@ -507,14 +500,19 @@ def run_report(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, loop: 
     return report
 
 
+def _iter_views(job: Job):
+    """The job's images one at a time as (H, W, 3) uint8, each checked against its camera's size."""
+    for cam in job.cameras:
+        if not cam.image_path:
+            raise InputError(f"camera {cam.name!r} has no image")
+        yield load_image(cam.image_path, expected_size=(cam.width, cam.height))
+
+
 def _load_views(job: Job, progress=None, cameras=None):
     """The job's images as (H, W, 3) uint8, each checked against its camera's size and, when
     `cameras` (footprint.match_footprints) has a smaller size for it, shrunk to that."""
     images = []
-    for i, cam in enumerate(job.cameras):
-        if not cam.image_path:
-            raise InputError(f"camera {cam.name!r} has no image")
-        img = load_image(cam.image_path, expected_size=(cam.width, cam.height))
+    for i, img in enumerate(_iter_views(job)):
         images.append(shrink_image(img, cameras[i]) if cameras is not None else img)
         if progress:
             progress("load", i + 1, len(job.cameras))
