@@ -46,16 +46,22 @@ def lost_points(full: np.ndarray, fast: np.ndarray, voxel: float) -> np.ndarray:
     return full[~np.isfinite(d)]
 
 
-def on_object_share(points: np.ndarray, cameras, threshold: int, voxel: float) -> float | None:
-    """Share of points inside every view's dark-backdrop silhouette, grown by half a voxel's
-    diagonal in pixels (the validation's "on the object")."""
+def object_masks(cameras, threshold: int) -> list[np.ndarray]:
+    """Each view's dark-backdrop silhouette (pixels brighter than threshold,
+    benchmarks.evaluation.suite_scoring), decoded once for every share a run asks."""
     from benchmarks.evaluation.suite_scoring import dark_backdrop_masks
-    from benchmarks.evaluation.validation import silhouette_fraction
     from surfacenet_addon.io.images import load_image
+
+    return dark_backdrop_masks([load_image(c.image_path) for c in cameras], threshold)
+
+
+def on_object_share(points: np.ndarray, cameras, masks, voxel: float) -> float | None:
+    """Share of points inside every view's silhouette (object_masks), grown by half a voxel's
+    diagonal in pixels (the validation's "on the object")."""
+    from benchmarks.evaluation.validation import silhouette_fraction
 
     if len(points) == 0:
         return None
-    masks = dark_backdrop_masks([load_image(c.image_path) for c in cameras], threshold)
     depth = [float(np.median((points @ c.R.T + c.t)[:, 2])) for c in cameras]
     dil = [max(1, int(np.ceil(0.5 * np.sqrt(3) * c.K[0, 0] * voxel / max(1e-6, z)))) for c, z in zip(cameras, depth)]
     return round(silhouette_fraction(points, cameras, masks, dil)["inside_all"], 4)
@@ -114,8 +120,9 @@ def main(argv=None) -> int:
     summary = {"dataset": a.dataset, "voxel_size": voxel, "visibility_pass": job.visibility_pass, "full": {
         "seconds": round(full["seconds"], 1), "cubes": frep["cubes_processed"], "points": int(len(fpts)),
         "f": f_score(fpts, ref, voxel)}, "runs": []}
-    if a.object_threshold is not None:
-        summary["full"]["on_object"] = on_object_share(fpts, job.cameras, a.object_threshold, voxel)
+    masks = object_masks(job.cameras, a.object_threshold) if a.object_threshold is not None else None
+    if masks is not None:
+        summary["full"]["on_object"] = on_object_share(fpts, job.cameras, masks, voxel)
     print(f"full: {summary['full']}", flush=True)
     if a.out:
         os.makedirs(a.out, exist_ok=True)
@@ -136,10 +143,10 @@ def main(argv=None) -> int:
         if cp is not None:
             row.update({"threshold": cp.threshold, "pad": cp.pad, "factor": cp.factor, "coarse_nv": cp.nv,
                         "coarse_seconds": rep["coarse_pass"]["seconds"], "cubes_skipped": rep.get("cubes_empty_coarse", 0)})
-        if a.object_threshold is not None:
-            share = on_object_share(lost, job.cameras, a.object_threshold, voxel)
+        if masks is not None:
+            share = on_object_share(lost, job.cameras, masks, voxel)
             row["lost_on_object"] = None if share is None else round(share * len(lost) / max(1, len(fpts)), 5)
-            row["on_object"] = on_object_share(pts, job.cameras, a.object_threshold, voxel)
+            row["on_object"] = on_object_share(pts, job.cameras, masks, voxel)
         summary["runs"].append(row)
         print(row, flush=True)
         if a.out:

@@ -84,12 +84,17 @@ def _box_count(sat: np.ndarray, v0, u0, v1, u1):
 
 
 def grow(mask: np.ndarray, r: int) -> np.ndarray:
-    """(H, W) bool: set where mask is set within r pixels (a (2r + 1)² square)."""
-    h, w = mask.shape
-    sat = _summed_area(mask)
-    v, u = np.arange(h)[:, None], np.arange(w)[None, :]
-    return _box_count(sat, np.clip(v - r, 0, h), np.clip(u - r, 0, w), np.clip(v + r + 1, 0, h),
-                      np.clip(u + r + 1, 0, w)) > 0
+    """(H, W) bool: set where mask is set within r pixels (a (2r + 1)² square), as two
+    passes of shifted ORs (rows, then columns): no array wider than a bool picture."""
+    rows = mask.copy()
+    for d in range(1, r + 1):
+        rows[d:] |= mask[:-d]
+        rows[:-d] |= mask[d:]
+    out = rows.copy()
+    for d in range(1, r + 1):
+        out[:, d:] |= rows[:, :-d]
+        out[:, :-d] |= rows[:, d:]
+    return out
 
 
 @dataclass
