@@ -377,6 +377,11 @@ def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inpu
     # The first run's candidates stay in memory until the end of the network stage, the
     # spool is on disk until then: the larger of the two bounds the running check.
     held = kept.held if kept else 0
+    volumes = inputs.pair_volumes
+    if volumes is not None and volumes.recording:
+        # The first run's pair outputs share what memory the fixed need leaves (a quarter of
+        # it); beyond that they are not kept, and the second run runs those pairs again.
+        volumes.limit = max(0.0, (plan.budget - plan.need) / 4)
     progress("network", 0, n_mine)
     on_backdrop = 0
 
@@ -384,7 +389,7 @@ def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inpu
         model_j, rt_j, views_j = workers[j % len(workers)]
         b_idx = batches[bi]
         return process_batch(model_j, rt_j, views_j, grid, origins[b_idx], pairs[b_idx], weights[b_idx], s,
-                             job.config, clock.seconds)
+                             job.config, clock.seconds, volumes)
 
     with CandidateSpool(nv, _spool_folder(job)) as spool:
         for bi, results in _map_in_order(run_batch, mine, len(workers), cancel):
@@ -418,13 +423,16 @@ def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inpu
             cube_done[b_idx] = True
             clock.lap("rays", t_rays)
             done = int(cube_done[todo].sum())
-            check_candidates(plan.need, held, spool.nbytes, spool.rows, plan.budget, done, n_mine)
+            check_candidates(plan.need + (volumes.nbytes if volumes is not None else 0), held, spool.nbytes,
+                             spool.rows, plan.budget, done, n_mine)
             progress("network", done, n_mine)
         if kept:
             kept.copy(spool, n_cubes, cube_done)
             kept.release()
         if inputs.first_pass is not None:
             inputs.first_pass.cache = first = None  # copied: free the first run's candidates
+        if volumes is not None and not volumes.recording:
+            volumes.release()  # the second run is through the network: its pairs are no longer needed
         rt.workers = workers = None  # the models and images are no longer needed: free them before the cache
 
         t0 = time.perf_counter()

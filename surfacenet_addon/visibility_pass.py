@@ -21,6 +21,7 @@ import numpy as np
 
 from .io.candidate_spool import CandidateSpool, row_bytes
 from .errors import InputError
+from .pair_volumes import PairVolumes
 from .view_selection.visibility import visibility_pairs
 
 
@@ -51,6 +52,9 @@ class PassInputs:
     pair_slots: int | None = None
     """Run the network on only the first pair_slots of each cube's N_v planned pairs (None:
     all); the cache then holds that many (the visibility pass's first run)."""
+    pair_volumes: "PairVolumes | None" = None
+    """The first run's network output per (cube, pair) (pair_volumes.py): the first run
+    records into it, the second takes the pairs it holds from it instead of the network."""
 
 
 class ReusedRows:
@@ -139,19 +143,24 @@ def reconstruct_two_pass(job, inputs: PassInputs | None, run_once, progress=None
     # that a progress bar keyed by stage (surfacenet_addon/worker_client.STAGE_SPANS) moves through
     # both; the second run's extraction and writing keep theirs.
     first_nv = min(job.config.first_pass_nv or job.params.nv, job.params.nv)
-    first = run_once(job, dataclasses.replace(inputs, pair_slots=first_nv),
+    volumes = PairVolumes()
+    first = run_once(job, dataclasses.replace(inputs, pair_slots=first_nv, pair_volumes=volumes),
                      lambda st, d, t: progress(f"pass1_{st}", d, t), log, cancel)
     points, first_secs = first.surface.points, first.report["seconds"]
     carried = FirstPass(cache=first.cache, plan=first.plan)
     del first  # the second run frees the cache once it has copied the cubes it reuses
+    volumes.freeze()
+    kept = len(volumes)
     log(f"visibility pass: {len(points):,} first-pass points choose the views")
     second = run_once(job.with_config(fusion="mean"),
-                      dataclasses.replace(inputs, visible_points=points, first_pass=carried),
+                      dataclasses.replace(inputs, visible_points=points, first_pass=carried, pair_volumes=volumes),
                       lambda st, d, t: progress(st if st in ("extract", "write") else f"pass2_{st}", d, t),
                       log, cancel)
     rep = second.report
     second_secs = rep["seconds"]
     rep["visibility_pass"].update({"first_pass_nv": first_nv, "first_pass_points": int(len(points)),
+                                   "pairs_kept": kept, "pairs_kept_full": volumes.full,
+                                   "pairs_from_first_pass": volumes.hits,
                                    "first_pass_seconds": first_secs["total"],
                                    "second_pass_seconds": second_secs["total"],
                                    "first_pass_stages": dict(first_secs)})

@@ -18,10 +18,11 @@ from ..geometry.camera import pixel_ids
 CANDIDATE_FLOOR = 0.46
 
 
-def process_batch(model, runtime, views, grid, origins, pairs, weights, s, options, timings):
+def process_batch(model, runtime, views, grid, origins, pairs, weights, s, options, timings, volumes=None):
     """Network predictions for a few cubes. Returns per cube None (no candidate voxel) or
     (local voxel indices (m, 3), per-slot probabilities (m, P) float16, colours (m, 3) uint8)
-    of its candidate voxels."""
+    of its candidate voxels. volumes (pair_volumes.PairVolumes, optional) keeps each slot's
+    output while it records and supplies the slots it holds once frozen (no network for those)."""
     t0 = time.perf_counter()
     B, P = pairs.shape[:2]
     # One CVC per distinct (cube, view) of the batch, ordered by view so that each view's
@@ -37,9 +38,17 @@ def process_batch(model, runtime, views, grid, origins, pairs, weights, s, optio
 
     t0 = time.perf_counter()
     slot_b, slot_k = np.nonzero(weights > 0)
+    probs = torch.zeros(B, P, s, s, s)
+    used = np.where((weights > 0)[..., None], pairs, -1)  # the slots that are run and fused
+    if volumes is not None:
+        known = {(b, k): vol for b in range(B) for k, vol in volumes.known(origins[b], used[b]).items()}
+        if known:
+            for (b, k), vol in known.items():
+                probs[b, k] = vol.float()
+            todo = np.array([(b, k) not in known for b, k in zip(slot_b, slot_k)], bool)
+            slot_b, slot_k = slot_b[todo], slot_k[todo]
     first = torch.tensor([samples[(b, int(pairs[b, k, 0]))] for b, k in zip(slot_b, slot_k)], dtype=torch.long)
     second = torch.tensor([samples[(b, int(pairs[b, k, 1]))] for b, k in zip(slot_b, slot_k)], dtype=torch.long)
-    probs = torch.zeros(B, P, s, s, s)
     with torch.inference_mode(), runtime.autocast():
         nb = options.net_batch or (8 if s <= 32 else 2)
         for a in range(0, len(first), nb):
@@ -47,6 +56,9 @@ def process_batch(model, runtime, views, grid, origins, pairs, weights, s, optio
             x = cvc_mod.pair_input(cvc, first[sl], second[sl]).to(runtime.device)
             y = model(x).float().cpu()[:, 0]
             probs[slot_b[sl], slot_k[sl]] = y
+    if volumes is not None and volumes.recording:
+        for b in range(B):
+            volumes.offer(origins[b], used[b], probs[b])
     timings["network"] = timings.get("network", 0.0) + time.perf_counter() - t0
 
     t0 = time.perf_counter()

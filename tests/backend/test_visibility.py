@@ -224,3 +224,39 @@ def test_two_pass_with_a_network_that_finds_nothing_repairs_nothing(tmp_path):
     rec = reconstruct_two_pass(job.with_config(threads=1))
     vp = rec.report["visibility_pass"]
     assert vp["cubes_repaired"] == 0 and vp["first_pass_points"] == 0
+
+
+def test_the_second_run_takes_the_pairs_the_first_ran_from_it(tmp_path, monkeypatch):
+    """The pairs of the second run that the first ran on the same cube are not run again: the
+    network sees that many fewer pairs, and the result is the one without the store (the
+    same points; a candidate right at the floor may differ, float16 against float32)."""
+    from surfacenet_addon import visibility_pass
+    from surfacenet_addon.network import colored_voxel_cube as cvc_mod
+    from surfacenet_addon.pair_volumes import PairVolumes
+
+    job = tiny_scene(tmp_path).with_config(threads=1)
+    seen = []
+    pair_input = cvc_mod.pair_input
+    monkeypatch.setattr(cvc_mod, "pair_input", lambda cvc, a, b: seen.append(len(a)) or pair_input(cvc, a, b))
+    kept = reconstruct_two_pass(job)
+    with_store = sum(seen)
+
+    class Forgetful(PairVolumes):
+        def offer(self, *a):
+            pass
+
+    monkeypatch.setattr(visibility_pass, "PairVolumes", Forgetful)
+    seen.clear()
+    plain = reconstruct_two_pass(job)
+    vp = kept.report["visibility_pass"]
+    assert vp["pairs_kept"] > 0 and vp["pairs_from_first_pass"] > 0 and not vp["pairs_kept_full"]
+    assert plain.report["visibility_pass"]["pairs_from_first_pass"] == 0
+    assert sum(seen) - with_store == vp["pairs_from_first_pass"]
+    assert np.array_equal(np.sort(kept.surface.points, 0), np.sort(plain.surface.points, 0))
+    a, b = kept.cache, plain.cache
+    rows_a = {(c, *x): i for i, (c, x) in enumerate(zip(a.voxel_cube.tolist(), a.voxel_coords.tolist()))}
+    rows_b = {(c, *x): i for i, (c, x) in enumerate(zip(b.voxel_cube.tolist(), b.voxel_coords.tolist()))}
+    common = sorted(rows_a.keys() & rows_b.keys())
+    assert len(rows_a.keys() ^ rows_b.keys()) <= 0.002 * len(common)
+    ia, ib = [rows_a[k] for k in common], [rows_b[k] for k in common]
+    assert np.array_equal(a.voxel_pair_probs[ia], b.voxel_pair_probs[ib])
