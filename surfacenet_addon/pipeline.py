@@ -222,6 +222,8 @@ def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunP
             f"shrunk by {', '.join(map(str, footprints['shrink_factors']))}×")
     image_bytes = sum(c.width * c.height * 3 * 4 for c in cameras)
     need = estimate_memory(len(origins), s, nv, image_bytes)
+    if backdrop is not None:  # the backdrop test's masks (a bool per pixel) stay until the network is through
+        need += sum(m.nbytes for m in backdrop.seen)
     budget = memory_budget(job.config.memory_budget)
     check_fixed(need, budget, len(origins), s)
     clock.lap("select", t0)

@@ -7,6 +7,7 @@ from surfacenet_addon.backdrop_hull import DARK_LEVEL, GROW_PX, backdrop_of, bac
 from surfacenet_addon.geometry.camera import Camera
 from surfacenet_addon.geometry.volume import cube_margin, make_grid, tile_cubes
 from surfacenet_addon.job import Job
+from surfacenet_addon.memory_budget import estimate_memory
 from surfacenet_addon.pipeline import reconstruct
 from surfacenet_addon.run_config import Params, RunConfig
 
@@ -137,6 +138,10 @@ def test_a_run_on_a_dark_backdrop_skips_the_air_before_the_network(tmp_path):
     assert views.on_backdrop(grid.centers(dropped)).all()
     assert not views.on_backdrop(grid.centers(fast.cache.voxel_coords)).any()
     assert fast.report["candidates_on_backdrop"] == len(dropped) > 0
+    # the masks are part of what the run needs whatever the surface
+    image_bytes = sum(c.width * c.height * 3 * 4 for c in cams)
+    masks = sum(m.nbytes for m in views.seen)
+    assert fast.report["memory_bytes"]["fixed"] == estimate_memory(len(ran), 32, 2, image_bytes) + masks
 
 
 def test_a_run_whose_photos_have_no_backdrop_skips_nothing(tmp_path):
