@@ -11,7 +11,8 @@ so it can only match the teacher (its F is chosen on the suite's dev half like a
         --out runs/distill --l5 24 --blender-data runs/blender_data --minutes 60 [--resume]
 
 Cubes come from the training streams (training/train.py's ScenePool: Blender scenes from
---blender-data, else the torch renderer), never from the validation suite or ../shared.
+--blender-data, else the torch renderer), never from the validation suite or ../shared; the
+validation cubes from the scenes those streams hold out.
 Resumable: OUT/last.pt (every few minutes and at the end), OUT/student.pt is the weights file.
 """
 from __future__ import annotations
@@ -147,7 +148,9 @@ def main(argv=None) -> int:
     cfg = TrainConfig(width=teacher.config.width, batch=a.batch, seed=a.seed, blender_data=a.blender_data,
                       blender_mix=1.0 if a.blender_data else 0.0)
     pool = ScenePool(cfg, 0)
-    val_x = validation_set(cfg)[0][:16]  # held-out renderer cubes: (16, pairs, 6, s, s, s)
+    # held-out cubes, (16, pairs, 6, s, s, s): of the held-out Blender scenes with --blender-data
+    # (TrainConfig.blender_held_out; the pool never trains on them), else of the renderer's
+    val_x = validation_set(cfg)[0][:16]
     with torch.no_grad():
         vx = val_x.reshape(-1, *val_x.shape[2:]).float()
         v_sides = side_outputs(teacher, vx)
