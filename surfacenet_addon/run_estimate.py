@@ -4,8 +4,9 @@ operator refuses a grid beyond MAX_VOXELS).
 
 The network's time is cubes × view pairs × seconds per (32³ cube, pair) for the device
 type and precision, taken from SECONDS_PER_CUBE_PAIR. The figures are upper bounds: early
-rejection drops most cubes of empty space, and the visibility pass's second run recomputes
-only the cubes that hold first-run points. Standard library only (Blender imports it).
+rejection drops most cubes of empty space, and the visibility pass's second run runs
+neither the cubes without first-run points nor the pairs the first run ran on a cube.
+Standard library only (Blender imports it).
 """
 from __future__ import annotations
 
