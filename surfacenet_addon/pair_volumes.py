@@ -1,10 +1,10 @@
 """The network's output for each (cube, view pair) of the visibility pass's first run, kept so
 that the second run does not run the network again on a pair it has already run.
 
-The second run gives most cubes new pairs (the views that see the first run's points), but
-many of them are pairs the first run ran on the same cube: the cubes it runs again with their
-planned pairs start with the first run's pairs, and a visible view's pair is often a planned
-one. The network's output for a (cube, pair) depends on nothing else (the same photos, weights
+The second run gives the cubes that hold enough first-run points new pairs (the views that
+see those points), seldom ones the first run ran; but the cubes it runs again with their
+planned pairs start with the first run's pairs (on DTU scan 9 that made 1,378 of the second
+run's 6,655 pair evaluations, docs/BENCHMARKS.md). The network's output for a (cube, pair) depends on nothing else (the same photos, weights
 and frame in both runs; the second run fuses by the plain mean, so the first run's weights do
 not enter), so the second run takes it from here. Stored as float16, the precision in which
 the cache keeps every pair's probability anyway.

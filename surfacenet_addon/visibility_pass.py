@@ -5,7 +5,9 @@ The first run (on RunConfig.first_pass_nv pairs, by default 2 of the N_v) finds 
 second takes the first's plan (cubes, learned pairs, rejection), gives every cube that holds
 enough first-run points the pairs of the views that see them (visibility.py: the points
 splatted into per-view depth maps), fused by the plain mean, and keeps the first run's
-candidates for the other cubes instead of running them again. The result is the second
+candidates for the other cubes instead of running them again; of the pairs it does run, those
+the first run ran on the same cube come from the first run's store (pair_volumes.py), not
+from the network. The result is the second
 run's, with the first run's points and seconds in its report. Not on a shard: the second run
 needs all of the first run's points.
 
@@ -128,7 +130,8 @@ def visible_view_pairs(cameras, inputs: PassInputs, grid, origins, s: int, nv: i
 
 def reconstruct_two_pass(job, inputs: PassInputs | None, run_once, progress=None, log=None, cancel=None):
     """Run the job, then again with each cube's pairs chosen among the views that see the
-    first run's points and fused by the plain mean (1.4–1.7× one run's time in all).
+    first run's points and fused by the plain mean (on DTU scan 9 the two runs do 1.13× the
+    network work of one, docs/BENCHMARKS.md).
     run_once(job, inputs, progress, log, cancel) is one run of the pipeline
     (pipeline.run_once). The result (cache, points, report) is the second run's, with the
     first run's points and seconds under report["visibility_pass"] and the two runs' stages
