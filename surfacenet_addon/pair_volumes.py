@@ -4,10 +4,11 @@ that the second run does not run the network again on a pair it has already run.
 The second run gives the cubes that hold enough first-run points new pairs (the views that
 see those points), seldom ones the first run ran; but the cubes it runs again with their
 planned pairs start with the first run's pairs (on DTU scan 9 that made 1,378 of the second
-run's 6,655 pair evaluations, docs/BENCHMARKS.md). The network's output for a (cube, pair) depends on nothing else (the same photos, weights
-and frame in both runs; the second run fuses by the plain mean, so the first run's weights do
-not enter), so the second run takes it from here. Stored as float16, the precision in which
-the cache keeps every pair's probability anyway.
+run's 6,655 pair evaluations, docs/BENCHMARKS.md). The network's output for a (cube, pair)
+depends on nothing else (the same photos, weights and frame in both runs; the second run
+fuses by the plain mean, so the first run's weights do not enter), so the second run takes
+it from here. Stored as float16, the precision in which the cache keeps every pair's
+probability anyway.
 
 Memory: one s³ float16 volume per pair (64 KiB at s = 32); recording stops at `limit` bytes,
 after which the first run's further pairs are simply not kept.
