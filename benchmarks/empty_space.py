@@ -5,7 +5,7 @@ test alone), then the coarse pass on top of them for each threshold and pad.
 
     .venv-backend/bin/python benchmarks/empty_space.py DATASET [--format F] [--voxel-size V]
         [--thresholds 0.5,0.7] [--pads 5] [--factor 2] [--no-coarse] [--object-threshold 40]
-        [--threads 2] [--out runs/empty_space/NAME]
+        [--box-scale 2] [--threads 2] [--out runs/empty_space/NAME]
 
 DATASET is anything `reconstruct` reads (a job.json of the validation suite, a Middlebury
 par file, a DTU folder, ...). Every run is the default reconstruction (visibility pass,
@@ -14,7 +14,8 @@ of the faster run lies within one voxel of it. --object-threshold T (an object o
 backdrop): the lost points are also split by whether they lie on the object, inside every
 view's silhouette (pixels brighter than T, benchmarks.evaluation.suite_scoring), within a
 voxel's footprint. With the scene's reference.npy beside a job.json, F@1 voxel of each run is
-printed too (benchmarks/validate.py). The last line is one JSON object of all figures.
+printed too (benchmarks/validate.py). --box-scale K grows the box K times about its centre,
+as a user's loose box around the object. The last line is one JSON object of all figures.
 """
 from __future__ import annotations
 
@@ -87,6 +88,13 @@ def job_of(path: str, fmt: str | None, voxel_size: float | None) -> Job:
     return Job(cameras=ds.cameras, bbox=ds.bbox, voxel_size=voxel_size or ds.voxel_size_hint, config=RunConfig())
 
 
+def scaled_box(bbox, factor: float) -> np.ndarray:
+    """[x0, y0, z0, x1, y1, z1] grown (or shrunk) about its centre by factor on every axis."""
+    lo, hi = np.asarray(bbox[:3], float), np.asarray(bbox[3:], float)
+    c, h = (lo + hi) / 2, (hi - lo) / 2 * factor
+    return np.concatenate([c - h, c + h])
+
+
 def run(job) -> dict:
     t = time.perf_counter()
     rec = reconstruct(job)
@@ -107,9 +115,13 @@ def main(argv=None) -> int:
     ap.add_argument("--no-coarse", action="store_true", help="the backdrop test only, no coarse-pass rows")
     ap.add_argument("--object-threshold", type=int, default=None,
                     help="an object on a dark backdrop: split the lost points by whether they are on it")
+    ap.add_argument("--box-scale", type=float, default=1.0,
+                    help="grow the dataset's box about its centre by this factor per axis (a user's loose box)")
     ap.add_argument("--out", default=None, help="folder for the JSON summary and each run's points (full.ply, RUN_k.ply)")
     a = ap.parse_args(argv)
     job = job_of(a.dataset, a.format, a.voxel_size)
+    if a.box_scale != 1.0:
+        job.bbox = scaled_box(job.bbox, a.box_scale)
     job.visibility_pass = not a.no_visibility_pass
     ref = os.path.join(os.path.dirname(os.path.abspath(a.dataset)), "reference.npy")
     voxel = job.voxel_size
@@ -117,7 +129,7 @@ def main(argv=None) -> int:
     full = run(job.with_config(threads=a.threads, backdrop_hull=False))
     frep = full["rec"].report
     fpts = full["rec"].surface.points
-    summary = {"dataset": a.dataset, "voxel_size": voxel, "visibility_pass": job.visibility_pass, "full": {
+    summary = {"dataset": a.dataset, "voxel_size": voxel, "box_scale": a.box_scale, "visibility_pass": job.visibility_pass, "full": {
         "seconds": round(full["seconds"], 1), "cubes": frep["cubes_processed"], "points": int(len(fpts)),
         "f": f_score(fpts, ref, voxel)}, "runs": []}
     masks = object_masks(job.cameras, a.object_threshold) if a.object_threshold is not None else None

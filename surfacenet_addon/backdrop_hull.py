@@ -3,10 +3,10 @@
 Turntable and studio captures (Middlebury's dino and temple, an object on black velvet, a
 render against a dark world) show the object against a dark backdrop. Whatever lies
 inside a cube projects, in every view, onto a pixel that shows either it or whatever hides
-it, and neither is backdrop. So a cube whose core, seen from one view, falls wholly inside
-that view's picture and onto backdrop pixels only holds no surface, and neither does a
-voxel that one view shows on the backdrop: the visual hull, one view at a time, without
-drawing a silhouette. The pipeline skips such cubes before the network and drops such
+it, and neither is backdrop. So a block of space that one view sees wholly inside its
+picture and on backdrop pixels only holds no surface, a cube whose core is tiled by such
+blocks (each cleared by any view) holds none, and neither does a voxel that one view shows
+on the backdrop: the visual hull, one view at a time, without drawing a silhouette. The pipeline skips such cubes before the network and drops such
 candidate voxels before they reach the cache, so that the floaters the network finds in a
 black, textureless backdrop (photo-consistent everywhere) never become points.
 
@@ -14,9 +14,9 @@ Which views can tell: those whose border ring is dark throughout (the 99.9th per
 its brightest channel at most DARK_LEVEL) and that show something brighter. A view where the
 object crosses the border, a bright or textured background, or a black picture fails that
 and carves nothing. In a view that can tell, a pixel is backdrop when its
-brightest channel stays within FOREGROUND_MARGIN of the ring's 99.9th percentile; the test
-rectangle is the core's projected box grown by GROW_PX pixels, so a surface point next to
-the core's faces or blurred into the backdrop still keeps the cube.
+brightest channel stays within FOREGROUND_MARGIN of the ring's 99.9th percentile; the
+foreground is grown by GROW_PX pixels before a block's projected box is tested, so a surface
+point next to a block's faces or blurred into the backdrop still keeps the cube.
 
 numpy only; the pipeline (plan stage) calls `cubes_outside_hull` with the decoded photos.
 """
@@ -133,29 +133,46 @@ def backdrop_views(cameras, images) -> BackdropViews | None:
     return BackdropViews(cams, seen, len(cameras)) if cams else None
 
 
-def _core_corners(grid: VoxelGrid, origins: np.ndarray, cube_size: int) -> np.ndarray:
-    """(C, 8, 3) world corners of each cube's core (its output voxels' extent)."""
+SPLITS = 4
+"""Each cube's core is tested as SPLITS³ blocks, each of which any one view may clear."""
+CHUNK = 256
+"""Cubes whose blocks are projected at a time."""
+
+
+def _block_corners(grid: VoxelGrid, origins: np.ndarray, cube_size: int, splits: int) -> np.ndarray:
+    """(C, splits³, 8, 3) world corners of the blocks that tile each cube's core (its output
+    voxels' extent) in splits × splits × splits."""
     m = cube_margin(cube_size)
     core = cube_size - 2 * m
-    lo = grid.origin + (np.asarray(origins, np.float64) + m - 0.5) * grid.voxel_size
-    hi = lo + core * grid.voxel_size
-    bits = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)], bool)
-    return np.where(bits[None], hi[:, None], lo[:, None])
+    lo = grid.origin + (np.asarray(origins, np.float64) + m - 0.5) * grid.voxel_size  # (C, 3)
+    step = core * grid.voxel_size / splits
+    ijk = np.stack(np.meshgrid(*[np.arange(splits)] * 3, indexing="ij"), -1).reshape(-1, 3)  # (B, 3)
+    bits = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)])  # (8, 3)
+    return lo[:, None, None] + (ijk[None, :, None] + bits[None, None]) * step
 
 
-def cubes_outside_hull(views: BackdropViews, grid: VoxelGrid, origins: np.ndarray, cube_size: int) -> np.ndarray:
-    """(C,) bool: the cubes (origins as volume.tile_cubes makes them) whose core one of the
-    views sees wholly inside its picture and on its backdrop."""
-    corners = _core_corners(grid, origins, cube_size).reshape(-1, 3)
+def cubes_outside_hull(views: BackdropViews, grid: VoxelGrid, origins: np.ndarray, cube_size: int,
+                       splits: int = SPLITS) -> np.ndarray:
+    """(C,) bool: the cubes (origins as volume.tile_cubes makes them) whose core holds no
+    surface by the views' backdrops: every one of its splits³ blocks is seen by some view
+    wholly inside its picture and on its backdrop (each block by a view of its own, so that a
+    cube that no view frames whole is still cleared by views that frame its parts)."""
+    origins = np.asarray(origins)
+    sats = [_summed_area(seen) for seen in views.seen]
     outside = np.zeros(len(origins), bool)
-    for cam, seen in zip(views.cameras, views.seen):
-        sat = _summed_area(seen)
-        uv, depth = cam.project(corners)
-        uv, depth = uv.reshape(-1, 8, 2), depth.reshape(-1, 8)
-        u0, u1 = np.floor(uv[..., 0].min(1)), np.ceil(uv[..., 0].max(1))
-        v0, v1 = np.floor(uv[..., 1].min(1)), np.ceil(uv[..., 1].max(1))
-        inside = (depth.min(1) > 0) & (u0 >= 0) & (v0 >= 0) & (u1 <= cam.width) & (v1 <= cam.height)
-        box = [np.clip(x, 0, lim).astype(np.int64) for x, lim in ((v0, cam.height), (u0, cam.width),
-                                                                  (v1, cam.height), (u1, cam.width))]
-        outside |= inside & (_box_count(sat, *box) == 0)
+    for a in range(0, len(origins), CHUNK):  # a few MB of corners at a time, whatever the volume
+        corners = _block_corners(grid, origins[a : a + CHUNK], cube_size, splits)
+        n, n_blocks = corners.shape[:2]
+        corners = corners.reshape(-1, 3)
+        cleared = np.zeros(n * n_blocks, bool)
+        for cam, sat in zip(views.cameras, sats):
+            uv, depth = cam.project(corners)
+            uv, depth = uv.reshape(-1, 8, 2), depth.reshape(-1, 8)
+            u0, u1 = np.floor(uv[..., 0].min(1)), np.ceil(uv[..., 0].max(1))
+            v0, v1 = np.floor(uv[..., 1].min(1)), np.ceil(uv[..., 1].max(1))
+            inside = (depth.min(1) > 0) & (u0 >= 0) & (v0 >= 0) & (u1 <= cam.width) & (v1 <= cam.height)
+            box = [np.clip(x, 0, lim).astype(np.int64) for x, lim in ((v0, cam.height), (u0, cam.width),
+                                                                      (v1, cam.height), (u1, cam.width))]
+            cleared |= inside & (_box_count(sat, *box) == 0)
+        outside[a : a + CHUNK] = cleared.reshape(n, n_blocks).all(1)
     return outside

@@ -103,6 +103,25 @@ def test_a_cube_partly_outside_a_view_is_not_skipped_by_that_view():
     assert outside.any()
 
 
+def test_views_that_each_frame_part_of_a_cube_clear_it_together():
+    """Close cameras frame few cubes whole: the blocks of a core are cleared by different
+    views, so more cubes are skipped than by one view at a time, never the object's, and
+    every voxel of a skipped core is one that some view shows on its backdrop."""
+    cams = ring_cameras(n=6, dist=4.0)
+    grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
+    origins = tile_cubes(grid, 32)
+    obj = sphere_points([0.2, 0.1, 0.0], 0.3)
+    views = backdrop_views(cams, photos_of(obj, cams))
+    whole = cubes_outside_hull(views, grid, origins, 32, splits=1)  # a core only as one block
+    blocks = cubes_outside_hull(views, grid, origins, 32)
+    assert np.all(blocks >= whole) and blocks.sum() > whole.sum()
+    assert not blocks[np.unique(cube_of_point(grid, origins, obj))].any()
+    m, core = cube_margin(32), 32 - 2 * cube_margin(32)
+    lattice = np.stack(np.meshgrid(*[np.arange(0, core, 5)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    for c in np.flatnonzero(blocks):
+        assert views.on_backdrop(grid.centers(origins[c] + m + lattice)).all()
+
+
 def test_a_run_on_a_dark_backdrop_skips_the_air_before_the_network(tmp_path):
     """A ball in one corner of a 27-cube box, on a black backdrop: the cubes of air that a
     view sees wholly on the backdrop never reach the network, the ball's cubes do, and every
