@@ -27,6 +27,9 @@ class TrainConfig:
 
     width: float = 0.5
     """SurfaceNet width multiplier (1.0 = paper)."""
+    l5_channels: int | None = None
+    """Channels of l5 (None: the width's own); 24 trains a network shaped like the shipped
+    file, whose l5 was distilled to 24, so that it can be fine-tuned as it is."""
     batch: int = 4
     """Cubes per step (each with n_pairs view pairs, so batch·n_pairs network inputs)."""
     steps: int = 20000

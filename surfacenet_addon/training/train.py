@@ -300,7 +300,7 @@ class Trainer:
         self.cfg, self.run_dir, self.rank, self.world = cfg, run_dir, rank, world
         self.runtime = choose_runtime(device, precision)
         torch.manual_seed(cfg.seed * 1000 + rank)
-        self.net = SurfaceNet(SurfaceNetConfig(width=cfg.width))
+        self.net = SurfaceNet(SurfaceNetConfig(width=cfg.width, l5_channels=cfg.l5_channels))
         self.net = self.runtime.prepare_model(self.net)
         self.model = self.net
         if distributed:
@@ -348,15 +348,17 @@ class Trainer:
             self.hard.load_state_dict(st["hard"])
 
     def init_from_weights(self, path: str) -> None:
-        """Start from a weights file's network (same width), e.g. to fine-tune the shipped
+        """Start from a weights file's network (same width and l5), e.g. to fine-tune the shipped
         SurfaceNet on a changed data mix; the optimiser and the schedule start afresh."""
         net, _meta = load_weights(path)
         if net.config.width != self.cfg.width:
             raise ValueError(f"{path} has width {net.config.width}, the run {self.cfg.width}")
-        if net.config.l5_channels is not None:
-            raise ValueError(f"{path} has a distilled l5 of {net.config.l5_channels} channels, which the trainer does "
-                             "not train; start from the teacher it was distilled from (the shipped file's base: "
-                             "docs/MODEL_CARD.md, \"The long run\") and distill again (training/distill_l5.py)")
+        if net.config.l5_channels != self.cfg.l5_channels:
+            def channels(n):
+                return f"{n} channels" if n else "the width's own channels"
+            raise ValueError(f"{path} has an l5 of {channels(net.config.l5_channels)}, the run "
+                             f"{channels(self.cfg.l5_channels)}: add --set l5_channels="
+                             + (str(net.config.l5_channels) if net.config.l5_channels else "null"))
         self.net.load_state_dict({k: v.float() for k, v in net.state_dict().items()})
 
     # one step ----------------------------------------------------------------------------
@@ -473,7 +475,8 @@ def export_checkpoint(ckpt: str, out: str) -> dict:
     st = torch.load(ckpt, map_location="cpu", weights_only=True)
     if not isinstance(st, dict) or st.get("format") != CKPT_FORMAT:
         raise ValueError(f"{ckpt} is not a training checkpoint")
-    net = SurfaceNet(SurfaceNetConfig(width=float(st["config"]["width"])))
+    l5 = st["config"].get("l5_channels")
+    net = SurfaceNet(SurfaceNetConfig(width=float(st["config"]["width"]), l5_channels=int(l5) if l5 else None))
     net.load_state_dict(st["model"])
     meta = {"step": st["step"], "samples": st["samples"], "train_hours": st["elapsed_s"] / 3600,
             "s": st["config"]["sample"]["s"], "n_pairs": st["config"]["sample"]["n_pairs"], "source": os.path.abspath(ckpt)}

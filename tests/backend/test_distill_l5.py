@@ -79,16 +79,29 @@ def test_slim_l5_weights_round_trip_and_cost_less(tmp_path):
         raise AssertionError("an l5 wider than the teacher's was accepted")
 
 
-def test_the_trainer_refuses_to_fine_tune_a_distilled_l5(tmp_path):
+def test_the_trainer_fine_tunes_a_distilled_l5_only_when_told_its_shape(tmp_path):
     from surfacenet_addon.training.config import TrainConfig
-    from surfacenet_addon.training.train import Trainer
+    from surfacenet_addon.training.train import Trainer, export_checkpoint
 
     path = str(tmp_path / "slim.pt")
-    save_weights(path, D.pruned_student(_teacher(3), 5))
+    student = D.pruned_student(_teacher(3), 5)
+    save_weights(path, student)
     trainer = Trainer(TrainConfig(width=0.25), None, "cpu", precision="fp32")
     try:
         trainer.init_from_weights(path)
     except ValueError as e:
-        assert "distilled l5 of 5 channels" in str(e) and "distill_l5" in str(e)
+        assert "l5 of 5 channels" in str(e) and "--set l5_channels=5" in str(e)
     else:
-        raise AssertionError("a distilled l5 was taken as a trainer's start")
+        raise AssertionError("a distilled l5 was loaded into a network of another shape")
+
+    run = tmp_path / "run"
+    run.mkdir()
+    trainer = Trainer(TrainConfig(width=0.25, l5_channels=5), str(run), "cpu", precision="fp32")
+    trainer.init_from_weights(path)
+    x = torch.rand(1, 6, 16, 16, 16)
+    with torch.no_grad():
+        assert torch.allclose(trainer.net.eval()(x), load_weights(path)[0](x), atol=1e-5)
+    trainer.save(str(run / "last.pt"))
+    export_checkpoint(str(run / "last.pt"), str(tmp_path / "out.pt"))
+    net, _ = load_weights(str(tmp_path / "out.pt"))
+    assert net.config == SurfaceNetConfig(width=0.25, l5_channels=5)
