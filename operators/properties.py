@@ -70,7 +70,8 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
     backdrop_hull: BoolProperty(
         name="Skip Dark Backdrop",
         description="Skip, before the network, the parts of the volume that some photo shows only as a dark "
-                    "backdrop (a turntable or studio shot); photos without a dark border skip nothing",
+                    "or transparent backdrop (a turntable or studio shot, a render with a transparent film); "
+                    "photos with neither skip nothing",
         default=RunConfig.backdrop_hull,
     )
     scene_up: EnumProperty(

@@ -18,6 +18,11 @@ brightest channel stays within FOREGROUND_MARGIN of the ring's 99.9th percentile
 foreground is grown by GROW_PX pixels before a block's projected box is tested, so a surface
 point next to a block's faces or blurred into the backdrop still keeps the cube.
 
+A photo with an alpha channel that leaves part of the picture transparent (a Blender render
+with Film > Transparent, a masked photo, NeRF's synthetic sets) says the same exactly: its
+backdrop is where alpha is (nearly) zero, whatever the colour there and wherever the
+object lies in the picture, so such a view needs no dark border.
+
 numpy only; the pipeline (plan stage) calls `cubes_outside_hull` with the decoded photos.
 """
 from __future__ import annotations
@@ -38,6 +43,9 @@ GROW_PX = 3
 """Pixels by which each projected core box grows before the test."""
 MIN_FOREGROUND = 0.002
 """A view whose non-backdrop pixels are fewer than this share shows no object: it carves nothing."""
+ALPHA_LEVEL = 16
+"""Alpha (0–255) from which a pixel is object: only the nearly transparent is backdrop, so the
+soft edge of an anti-aliased or blurred silhouette stays object."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +77,16 @@ def backdrop_of(image: np.ndarray) -> Backdrop:
 def foreground(image: np.ndarray, backdrop: Backdrop) -> np.ndarray:
     """(H, W) bool: the pixels that are not backdrop."""
     return image.max(axis=2) > backdrop.level
+
+
+def silhouette_in_alpha(alpha: np.ndarray) -> np.ndarray | None:
+    """(H, W) uint8 alpha → (H, W) bool, where it shows the object; None when it tells
+    nothing: no transparent backdrop (an opaque picture saved with alpha) or no object."""
+    fg = alpha >= ALPHA_LEVEL
+    share = fg.mean()
+    if share < MIN_FOREGROUND or share > 1.0 - MIN_FOREGROUND:
+        return None
+    return fg
 
 
 def _summed_area(mask: np.ndarray) -> np.ndarray:
@@ -108,6 +126,8 @@ class BackdropViews:
     """(H, W) bool per view: not backdrop, or within GROW_PX of something that is not."""
     views: int
     """Views of the job, usable or not."""
+    from_alpha: int = 0
+    """How many of the usable views were told by their photo's alpha, not by a dark backdrop."""
 
     def on_backdrop(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) world points → (N,) bool: some view shows the point on its backdrop."""
@@ -121,16 +141,21 @@ class BackdropViews:
 
 
 def backdrop_views(cameras, images) -> BackdropViews | None:
-    """The job's cameras and their photos (H, W, 3) uint8 at the cameras' sizes (any
-    iterable: a generator keeps one photo in memory at a time) → the views with a dark
-    backdrop, or None when no view has one."""
-    cams, seen = [], []
+    """The job's cameras and their photos at the cameras' sizes, (H, W, 3) uint8 or (H, W, 4)
+    with alpha last (any iterable: a generator keeps one photo in memory at a time) → the
+    views with a transparent or dark backdrop, or None when no view has one. A photo's alpha
+    decides where it has transparent pixels; elsewhere its colours do."""
+    cams, seen, from_alpha = [], [], 0
     for cam, img in zip(cameras, images):
-        bd = backdrop_of(img)
-        if bd.usable:
+        fg = silhouette_in_alpha(img[..., 3]) if img.shape[2] == 4 else None
+        from_alpha += fg is not None
+        if fg is None:
+            bd = backdrop_of(img[..., :3])
+            fg = foreground(img[..., :3], bd) if bd.usable else None
+        if fg is not None:
             cams.append(cam)
-            seen.append(grow(foreground(img, bd), GROW_PX))
-    return BackdropViews(cams, seen, len(cameras)) if cams else None
+            seen.append(grow(fg, GROW_PX))
+    return BackdropViews(cams, seen, len(cameras), from_alpha) if cams else None
 
 
 SPLITS = 4

@@ -34,7 +34,7 @@ from .io.candidate_spool import CandidateSpool
 from .network.cube_batch import CANDIDATE_FLOOR, candidate_rays, process_batch
 from .errors import Cancelled, InputError
 from .geometry.footprint import TRAINED_FOOTPRINT_MAX, match_footprints, shrink_image
-from .io.images import load_image
+from .io.images import load_image_with_alpha
 from .job import Job
 from .io.result_cache import ResultCache, save_cache
 from .network.runtime import choose_runtime, set_threads
@@ -188,18 +188,19 @@ def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunP
     backdrop = planned.backdrop if planned is not None else None
     if planned is None and job.config.backdrop_hull and len(origins):
         # One photo at a time (the load stage decodes them again, shrunk): only the masks stay.
-        backdrop = backdrop_views(job.cameras, _iter_views(job))
+        backdrop = backdrop_views(job.cameras, _iter_views(job, with_alpha=True))
         outside = np.zeros(len(origins), bool)
         if backdrop is not None:
             outside = cubes_outside_hull(backdrop, grid, origins, job.cube_size)
-            log(f"backdrop test: {len(backdrop.cameras)} of {backdrop.views} views have a dark backdrop; "
-                f"{int(outside.sum())} of {len(origins)} cubes fall on it")
+            log(f"backdrop test: {len(backdrop.cameras)} of {backdrop.views} views have a dark or transparent "
+                f"backdrop ({backdrop.from_alpha} told by alpha); {int(outside.sum())} of {len(origins)} cubes fall on it")
         if outside.all():  # every cube on the backdrop: the test misread the photos, it decides nothing
             log("backdrop test: every cube falls on the backdrop; running every cube, dropping no voxel")
             outside, backdrop = np.zeros(len(origins), bool), None
         origins, pairs, weights = origins[~outside], pairs[~outside], weights[~outside]
         counts = {**counts, "cubes_outside_hull": int(outside.sum()),
-                  "backdrop_views": len(backdrop.cameras) if backdrop is not None else 0}
+                  "backdrop_views": len(backdrop.cameras) if backdrop is not None else 0,
+                  "backdrop_views_alpha": backdrop.from_alpha if backdrop is not None else 0}
         cubes = (grid, origins, pairs, weights, counts)
     if planned is None and inputs.occupied_points is not None:
         pad = (job.config.coarse or CoarsePass()).pad
@@ -510,12 +511,14 @@ def run_report(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, loop: 
     return report
 
 
-def _iter_views(job: Job):
-    """The job's images one at a time as (H, W, 3) uint8, each checked against its camera's size."""
+def _iter_views(job: Job, with_alpha: bool = False):
+    """The job's images one at a time as (H, W, 3) uint8, each checked against its camera's
+    size; with_alpha: (H, W, 4), alpha last, for those whose file has an alpha channel."""
     for cam in job.cameras:
         if not cam.image_path:
             raise InputError(f"camera {cam.name!r} has no image")
-        yield load_image(cam.image_path, expected_size=(cam.width, cam.height))
+        rgb, alpha = load_image_with_alpha(cam.image_path, expected_size=(cam.width, cam.height))
+        yield rgb if alpha is None or not with_alpha else np.dstack([rgb, alpha])
 
 
 def _load_views(job: Job, progress=None, cameras=None):

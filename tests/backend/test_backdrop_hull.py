@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from surfacenet_addon.backdrop_hull import DARK_LEVEL, GROW_PX, backdrop_of, backdrop_views, cubes_outside_hull, grow
+from surfacenet_addon.backdrop_hull import (ALPHA_LEVEL, DARK_LEVEL, GROW_PX, backdrop_of, backdrop_views,
+                                            cubes_outside_hull, grow, silhouette_in_alpha)
 from surfacenet_addon.geometry.camera import Camera
 from surfacenet_addon.geometry.volume import cube_margin, make_grid, tile_cubes
 from surfacenet_addon.job import Job
@@ -172,6 +173,87 @@ def test_a_run_whose_photos_have_no_backdrop_skips_nothing(tmp_path):
     assert default.report["backdrop_views"] == 0 and default.report["cubes_outside_hull"] == 0
     assert default.report["candidates_on_backdrop"] == 0
     assert np.array_equal(default.surface.points, plain.surface.points)
+
+
+def with_alpha(photos, backdrop_colour=None, rng=None):
+    """RGBA versions of photos_of's pictures: alpha 255 on the object, 0 on the backdrop,
+    and the backdrop's colour replaced by bright noise (the dark test cannot tell then)."""
+    rng = rng or np.random.default_rng(5)
+    out = []
+    for p in photos:
+        obj = p.max(axis=2) > 8
+        rgb = p.copy()
+        if backdrop_colour is None:
+            rgb[~obj] = rng.integers(100, 256, (int((~obj).sum()), 3))
+        else:
+            rgb[~obj] = backdrop_colour
+        out.append(np.dstack([rgb, np.where(obj, 255, 0).astype(np.uint8)]))
+    return out
+
+
+def test_a_transparent_backdrop_clears_what_a_dark_one_does_whatever_its_colour():
+    """Alpha tells the backdrop exactly: on a bright, noisy background that the dark test
+    cannot read, the same cubes are skipped as on a black one, and the object's are kept."""
+    cams = ring_cameras()
+    grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
+    origins = tile_cubes(grid, 32)
+    obj = sphere_points([0.3, -0.2, 0.1], 0.5)
+    dark = photos_of(obj, cams)
+    rgba = with_alpha(dark)
+    assert backdrop_views(cams, [p[..., :3] for p in rgba]) is None  # the colours alone tell nothing
+    views = backdrop_views(cams, rgba)
+    assert views is not None and views.from_alpha == len(views.cameras) == len(cams)
+    outside = cubes_outside_hull(views, grid, origins, 32)
+    assert np.array_equal(outside, cubes_outside_hull(backdrop_views(cams, dark), grid, origins, 32))
+    assert outside.sum() >= len(origins) // 2
+    assert not outside[np.unique(cube_of_point(grid, origins, obj))].any()
+    assert not views.on_backdrop(obj).any()
+
+
+def test_alpha_that_tells_nothing_leaves_the_colours_to_decide():
+    """An opaque picture saved with alpha, or one whose alpha hides everything, is read by
+    its colours: on a dark backdrop the dark test still works, on a bright one nothing is cut."""
+    cams = ring_cameras(n=2)
+    obj = sphere_points([0, 0, 0], 0.5)
+    dark = photos_of(obj, cams)
+    opaque = [np.dstack([p, np.full(p.shape[:2], 255, np.uint8)]) for p in dark]
+    views = backdrop_views(cams, opaque)
+    assert views is not None and views.from_alpha == 0 and len(views.cameras) == 2
+    hidden = [np.dstack([p, np.zeros(p.shape[:2], np.uint8)]) for p in with_alpha(dark)]
+    assert backdrop_views(cams, hidden) is None
+    assert silhouette_in_alpha(np.full((H, W), 255, np.uint8)) is None
+
+
+def test_a_soft_silhouette_edge_is_object():
+    """Anti-aliased or blurred edges (alpha between ALPHA_LEVEL and 255) are not backdrop."""
+    alpha = np.zeros((H, W), np.uint8)
+    alpha[40:80, 60:100] = 255
+    alpha[40:80, 58:60] = ALPHA_LEVEL  # a faint edge two pixels wide
+    alpha[40:80, 56:58] = ALPHA_LEVEL - 1
+    fg = silhouette_in_alpha(alpha)
+    assert fg[50, 58] and fg[50, 59] and not fg[50, 57] and fg.sum() == 40 * 42
+
+
+def test_a_run_on_transparent_photos_skips_the_air_whatever_the_colour_behind(tmp_path):
+    """RGBA files (a render with a transparent film) on disk: the run reads their alpha, every
+    view is told by it, the air's cubes are skipped and the ball's are run."""
+    import cv2
+
+    cams = ring_cameras()
+    ball = sphere_points([-1.1, -1.1, -1.1], 0.4)
+    for cam, img in zip(cams, with_alpha(photos_of(ball, cams), backdrop_colour=(180, 190, 200))):
+        cam.image_path = str(tmp_path / f"{cam.name}.png")
+        cv2.imwrite(cam.image_path, img[..., [2, 1, 0, 3]])  # OpenCV writes BGRA
+    job = Job(cameras=cams, bbox=[-2, -2, -2, 2, 2, 2], voxel_size=0.06,
+              config=RunConfig(params=Params(nv=2), visibility_pass=False, rejection=False, threads=1))
+    out = reconstruct(job)
+    rep = out.report
+    assert rep["backdrop_views"] == rep["backdrop_views_alpha"] == len(cams)
+    assert rep["cubes_outside_hull"] >= 14  # of the box's 27 cubes, the ball fills one corner
+    grid = make_grid(job.bbox, job.voxel_size)
+    origins = tile_cubes(grid, 32)
+    ran = {tuple(o) for o in out.cache.cube_origins.tolist()}
+    assert {tuple(o) for o in origins[np.unique(cube_of_point(grid, origins, ball))]} <= ran
 
 
 def test_grow_sets_every_pixel_within_the_radius():
