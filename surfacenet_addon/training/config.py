@@ -83,6 +83,10 @@ class TrainConfig:
     NNNNNN % n == n − 1) is held out: never a training scene. When blender_mix > 0 and some
     are rendered, the validation cubes come from them instead of the renderer's, so the
     trainer's metrics and best.pt speak of the users' domain. 0: none held out."""
+    bn_frozen: bool = False
+    """BatchNorm normalises with its running statistics and keeps them while the rest learns
+    (a fine-tune: the few cubes of a batch from another domain then do not replace the
+    statistics the network was trained with, whatever the learning rate)."""
     hard_per_step: int = 0
     """Hard examples (hard_cubes.py): cubes of the hard pool added to each step's fresh
     batch (0: none, the plain stream)."""

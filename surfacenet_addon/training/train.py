@@ -273,6 +273,10 @@ def train_step(model, opt, x, label, mask, cfg: TrainConfig, runtime, step: int,
     the batch (and the replayed cubes) then go back to the pool with their losses."""
     for g in opt.param_groups:
         g["lr"] = learning_rate(cfg, step, hours)
+    if cfg.bn_frozen:  # every step: validate() puts the model back in training mode
+        for m in model.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.eval()
     replay = hard.take() if hard is not None else None
     n_fresh = len(x)
     if replay is not None:

@@ -159,6 +159,29 @@ def test_training_lowers_the_loss_on_a_small_fixed_set():
     assert last < 0.7 * first, (first, last)
 
 
+def test_frozen_batchnorm_keeps_its_statistics_while_the_weights_learn():
+    """bn_frozen: a fine-tune's batches move the convolutions but not BatchNorm's running
+    statistics (the drift that cost every restart on Blender data most of its first loss);
+    without it the same step moves both."""
+    torch.manual_seed(0)
+    batch = _fixed_batches(small_config(), 1)[0]
+
+    def one_step(frozen):
+        torch.manual_seed(1)
+        cfg = small_config(lr=0.05, warmup=0, steps=10, optimizer="sgd", bn_frozen=frozen)
+        tr = Trainer(cfg, None, "cpu")
+        before = {k: v.clone() for k, v in tr.net.state_dict().items()}
+        train_step(tr.model, tr.opt, *batch, cfg, tr.runtime, 5)
+        moved = {k for k, v in tr.net.state_dict().items() if not torch.equal(before[k], v)}
+        learnt = {k for k, _ in tr.net.named_parameters()}
+        return any(k.endswith(("running_mean", "running_var")) for k in moved), bool(moved & learnt)
+
+    stats_moved, weights_moved = one_step(True)
+    assert weights_moved and not stats_moved
+    stats_moved, weights_moved = one_step(False)
+    assert weights_moved and stats_moved
+
+
 def test_checkpoint_round_trip_resumes_identically(tmp_path):
     cfg = small_config(batch=2, steps=10)
     a = Trainer(cfg, str(tmp_path), "cpu")
