@@ -33,6 +33,7 @@ sys.path.insert(0, ROOT)
 
 from surfacenet_addon.io.datasets import load_dataset  # noqa: E402
 from surfacenet_addon.empty_space import CoarsePass  # noqa: E402
+from surfacenet_addon.geometry.volume import scaled_box  # noqa: E402
 from surfacenet_addon.run_config import RunConfig  # noqa: E402
 from surfacenet_addon.job import Job, Params, load_job  # noqa: E402
 from surfacenet_addon.pipeline import reconstruct  # noqa: E402
@@ -86,13 +87,6 @@ def job_of(path: str, fmt: str | None, voxel_size: float | None) -> Job:
         return job
     ds = load_dataset(path, fmt)
     return Job(cameras=ds.cameras, bbox=ds.bbox, voxel_size=voxel_size or ds.voxel_size_hint, config=RunConfig())
-
-
-def scaled_box(bbox, factor: float) -> np.ndarray:
-    """[x0, y0, z0, x1, y1, z1] grown (or shrunk) about its centre by factor on every axis."""
-    lo, hi = np.asarray(bbox[:3], float), np.asarray(bbox[3:], float)
-    c, h = (lo + hi) / 2, (hi - lo) / 2 * factor
-    return np.concatenate([c - h, c + h])
 
 
 def run(job) -> dict:

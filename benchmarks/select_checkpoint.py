@@ -33,9 +33,7 @@ SEED_OFFSET = 10**6
 def load_any(path: str) -> SurfaceNet:
     st = torch.load(path, map_location="cpu", weights_only=True)
     if isinstance(st, dict) and "model" in st and "optimizer" in st:  # a training checkpoint
-        cfg = st.get("config", {})
-        l5 = cfg.get("l5_channels")
-        net = SurfaceNet(SurfaceNetConfig(width=float(cfg.get("width", 0.5)), l5_channels=int(l5) if l5 else None))
+        net = SurfaceNet(SurfaceNetConfig.from_dict({"width": 0.5, **st.get("config", {})}))
         net.load_state_dict(st["model"])
         return net
     return load_weights(path)[0]

@@ -6,9 +6,10 @@ inside a cube projects, in every view, onto a pixel that shows either it or what
 it, and neither is backdrop. So a block of space that one view sees wholly inside its
 picture and on backdrop pixels only holds no surface, a cube whose core is tiled by such
 blocks (each cleared by any view) holds none, and neither does a voxel that one view shows
-on the backdrop: the visual hull, one view at a time, without drawing a silhouette. The pipeline skips such cubes before the network and drops such
-candidate voxels before they reach the cache, so that the floaters the network finds in a
-black, textureless backdrop (photo-consistent everywhere) never become points.
+on the backdrop: the visual hull, one view at a time, without drawing a silhouette. The
+pipeline skips such cubes before the network and drops such candidate voxels before they
+reach the cache, so that the floaters the network finds in a black, textureless backdrop
+(photo-consistent everywhere) never become points.
 
 Which views can tell: those whose border ring is dark throughout (the 99.9th percentile of
 its brightest channel at most DARK_LEVEL) and that show something brighter. A view where the
@@ -40,7 +41,7 @@ FOREGROUND_MARGIN = 10
 RING_FRACTION = 0.03
 """Width of the border ring, as a fraction of the picture's shorter side (at least 2 px)."""
 GROW_PX = 3
-"""Pixels by which each projected core box grows before the test."""
+"""Pixels by which each view's foreground grows before a block's projected box is tested."""
 MIN_FOREGROUND = 0.002
 """A view whose non-backdrop pixels are fewer than this share shows no object: it carves nothing."""
 ALPHA_LEVEL = 16

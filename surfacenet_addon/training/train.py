@@ -361,8 +361,7 @@ class Trainer:
             def channels(n):
                 return f"{n} channels" if n else "the width's own channels"
             raise ValueError(f"{path} has an l5 of {channels(net.config.l5_channels)}, the run "
-                             f"{channels(self.cfg.l5_channels)}: add --set l5_channels="
-                             + (str(net.config.l5_channels) if net.config.l5_channels else "null"))
+                             f"{channels(self.cfg.l5_channels)}: add --set l5_channels={json.dumps(net.config.l5_channels)}")
         self.net.load_state_dict({k: v.float() for k, v in net.state_dict().items()})
 
     # one step ----------------------------------------------------------------------------
@@ -479,8 +478,7 @@ def export_checkpoint(ckpt: str, out: str) -> dict:
     st = torch.load(ckpt, map_location="cpu", weights_only=True)
     if not isinstance(st, dict) or st.get("format") != CKPT_FORMAT:
         raise ValueError(f"{ckpt} is not a training checkpoint")
-    l5 = st["config"].get("l5_channels")
-    net = SurfaceNet(SurfaceNetConfig(width=float(st["config"]["width"]), l5_channels=int(l5) if l5 else None))
+    net = SurfaceNet(SurfaceNetConfig.from_dict(st["config"]))
     net.load_state_dict(st["model"])
     meta = {"step": st["step"], "samples": st["samples"], "train_hours": st["elapsed_s"] / 3600,
             "s": st["config"]["sample"]["s"], "n_pairs": st["config"]["sample"]["n_pairs"], "source": os.path.abspath(ckpt)}
