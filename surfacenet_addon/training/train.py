@@ -30,6 +30,7 @@ from .blender_samples import BlenderPool, list_scenes, load_scene
 from .config import TrainConfig
 from .hard_cubes import HardCubes, per_cube_loss
 from .samples import RenderedScene, SampleConfig, augmented_views, cube_inputs, make_batch, make_scene, sample_cube
+from .widen import widen
 
 CKPT_FORMAT = "surfacenet-train-checkpoint"
 VAL_SEED = 10**9
@@ -353,8 +354,12 @@ class Trainer:
 
     def init_from_weights(self, path: str) -> None:
         """Start from a weights file's network (same width and l5), e.g. to fine-tune the shipped
-        SurfaceNet on a changed data mix; the optimiser and the schedule start afresh."""
+        SurfaceNet on a changed data mix; the optimiser and the schedule start afresh. A file
+        narrower than the run is widened (widen.py: the wide network starts as the narrow one)."""
         net, _meta = load_weights(path)
+        if net.config.width < self.cfg.width:
+            widen(net.float(), self.net)
+            return
         if net.config.width != self.cfg.width:
             raise ValueError(f"{path} has width {net.config.width}, the run {self.cfg.width}")
         if net.config.l5_channels != self.cfg.l5_channels:

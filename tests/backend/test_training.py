@@ -211,8 +211,15 @@ def test_init_from_weights_starts_a_fresh_run_from_that_network(tmp_path):
     assert b.step == 0
     for (k, pa), pb in zip(a.net.state_dict().items(), b.net.state_dict().values()):
         assert torch.equal(pa.float(), pb.float()), k
-    with pytest.raises(ValueError, match="width"):
-        Trainer(small_config(width=0.5), None, "cpu").init_from_weights(path)
+    # A narrower file is widened (training/widen.py): the run starts from the same function.
+    c = Trainer(small_config(width=0.5), None, "cpu")
+    c.init_from_weights(path)
+    x = torch.rand(1, 6, 16, 16, 16)
+    with torch.no_grad():
+        assert torch.allclose(a.net.eval()(x), c.net.eval()(x), atol=1e-5)
+    save_weights(path, c.net, half=False)
+    with pytest.raises(ValueError, match="width"):  # a wider file cannot be narrowed
+        Trainer(cfg, None, "cpu").init_from_weights(path)
 
 
 def test_export_writes_the_checkpoints_network_as_weights(tmp_path):
