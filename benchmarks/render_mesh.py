@@ -1,7 +1,7 @@
 """Render the mesh of a result cache (surface_mesh.py) to a PNG with Blender, for the docs.
 
     .venv/bin/python benchmarks/render_mesh.py result.npz --out picture.png
-        [--tau 0.7 --gamma 0.8 --nv 5] [--direction 1 -1 0.8] [--width 800 --height 600] [--samples 32]
+        [--tau T --gamma G --nv N (default: the product's, job.Params)] [--direction 1 -1 0.8] [--width 800 --height 600] [--samples 32]
         [--dataset ../shared/data/dtu_scan9 --format dtu --view 0]   (from a photo's camera)
 
 The mesh is built in Blender's Python from the cache (no backend), put in the scene as the
@@ -29,9 +29,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("cache", help="the result cache (.npz)")
     p.add_argument("--out", required=True)
-    p.add_argument("--tau", type=float, default=0.7)
-    p.add_argument("--gamma", type=float, default=0.8)
-    p.add_argument("--nv", type=int, default=5)
+    p.add_argument("--tau", type=float, default=None)
+    p.add_argument("--gamma", type=float, default=None)
+    p.add_argument("--nv", type=int, default=None)
     p.add_argument("--direction", nargs=3, type=float)
     p.add_argument("--width", type=int, default=800)
     p.add_argument("--height", type=int, default=600)
@@ -44,8 +44,10 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     job = rp._module("surfacenet_addon.job")
     cache = rp._module("surfacenet_addon.io.result_cache").load_cache(a.cache)
-    mesh = rp._module("surfacenet_addon.extraction.surface_mesh").surface_mesh(
-        cache, job.Params(tau=a.tau, gamma=a.gamma, nv=min(a.nv, cache.n_pairs)))
+    d = job.Params()
+    params = job.Params(tau=d.tau if a.tau is None else a.tau, gamma=d.gamma if a.gamma is None else a.gamma,
+                        nv=min(d.nv if a.nv is None else a.nv, cache.n_pairs))
+    mesh = rp._module("surfacenet_addon.extraction.surface_mesh").surface_mesh(cache, params)
     t_mesh = time.perf_counter() - t0
     ro = rp._module("operators.result_object")
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
