@@ -1,0 +1,134 @@
+"""Thinner or cleaner points from the same caches: is the suite's score the extraction's or the
+network's? Scores, on the scenes of a suite_score.py folder, the defaults' points against three
+post-processes none of which the product uses:
+
+- neighbours: drop points with fewer than k others within r voxels (isolated strays);
+- nms: keep a point only where the fused probability, smoothed (Gaussian σ voxels), is at
+  least that of its two neighbours along the smoothed gradient, less a tolerance (a thin band);
+- ridge: move each point along the normal of the smoothed probability's structure tensor to
+  the highest value within ±reach voxels (the band's ridge).
+
+    .venv-backend/bin/python benchmarks/extraction_variants.py runs/suite_scores/NAME [--suite runs/suite]
+
+Prints F@1 voxel (precision / recall) per scene and variant, then the means. scipy only here.
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from benchmarks.evaluation import validation as V  # noqa: E402
+from surfacenet_addon.extraction.surface_extraction import Extractor  # noqa: E402
+from surfacenet_addon.io.result_cache import load_cache  # noqa: E402
+from surfacenet_addon.job import Params  # noqa: E402
+
+VARIANTS = [("defaults", {})] + [(f"neighbours r{r} k{k}", {"r": r, "k": k}) for r in (1.5, 2.5) for k in (4, 8)] \
+    + [("nms σ1", {"sigma": 1.0, "tol": 0.0}), ("nms σ1 tol 0.1", {"sigma": 1.0, "tol": 0.1})] \
+    + [("ridge σ0.7 reach 2", {"sigma": 0.7, "reach": 2.0})]
+#: The 13 directions of a 3-D non-maximum suppression: a gradient component counts when it is
+#: at least sin(22.5°) of the gradient's length.
+AXIS_SHARE = 0.3827
+
+
+def cube_field(cache, probs, k: int, sigma: float) -> np.ndarray:
+    """The cube's fused probabilities as a dense s³ array (missing rows 0), smoothed."""
+    s = cache.cube_size
+    rows = np.flatnonzero(cache.voxel_cube == k)
+    loc = cache.voxel_coords[rows] - cache.cube_origins[k]
+    p = np.zeros((s, s, s), np.float32)
+    p[loc[:, 0], loc[:, 1], loc[:, 2]] = probs[rows]
+    return ndimage.gaussian_filter(p, sigma)
+
+
+def nms_keep(cache, probs, rows, sigma: float, tol: float) -> np.ndarray:
+    keep = np.zeros(len(rows), bool)
+    s = cache.cube_size
+    for k in np.unique(cache.voxel_cube[rows]):
+        g = cube_field(cache, probs, k, sigma)
+        sel = np.flatnonzero(cache.voxel_cube[rows] == k)
+        loc = cache.voxel_coords[rows[sel]] - cache.cube_origins[k]
+        grad = np.stack(np.gradient(g), -1)[loc[:, 0], loc[:, 1], loc[:, 2]]
+        n = grad / (np.linalg.norm(grad, axis=1, keepdims=True) + 1e-12)
+        d = (np.sign(n) * (np.abs(n) > AXIS_SHARE)).astype(int)
+        a, b = np.clip(loc + d, 0, s - 1), np.clip(loc - d, 0, s - 1)
+        g0 = g[loc[:, 0], loc[:, 1], loc[:, 2]]
+        keep[sel] = (g0 >= g[a[:, 0], a[:, 1], a[:, 2]] - tol) & (g0 >= g[b[:, 0], b[:, 1], b[:, 2]] - tol)
+    return keep
+
+
+def ridge_points(cache, probs, rows, vox: np.ndarray, sigma: float, reach: float) -> np.ndarray:
+    """vox: (N, 3) the points in voxel units → the same moved onto the ridge."""
+    out = vox.copy()
+    steps = np.arange(-reach, reach + 1e-9, 0.25)
+    for k in np.unique(cache.voxel_cube[rows]):
+        g = cube_field(cache, probs, k, sigma)
+        grad = np.gradient(g)
+        sel = np.flatnonzero(cache.voxel_cube[rows] == k)
+        x = vox[sel] - cache.cube_origins[k]
+        i = np.clip(np.rint(x).astype(int), 0, cache.cube_size - 1)
+        tensor = np.empty((len(sel), 3, 3))
+        for a in range(3):
+            for b in range(a, 3):
+                t = ndimage.gaussian_filter(grad[a] * grad[b], 1.5)[i[:, 0], i[:, 1], i[:, 2]]
+                tensor[:, a, b] = tensor[:, b, a] = t
+        normal = np.linalg.eigh(tensor)[1][:, :, 2]
+        samples = x[:, None, :] + steps[None, :, None] * normal[:, None, :]
+        val = ndimage.map_coordinates(g, samples.reshape(-1, 3).T, order=1, mode="constant").reshape(len(sel), -1)
+        best = np.argmax(val - 1e-4 * np.abs(steps), 1)  # the nearest of equal maxima
+        out[sel] = x + steps[best][:, None] * normal + cache.cube_origins[k]
+    return out
+
+
+def variant_points(cache, ex, params, variant) -> np.ndarray:
+    v = variant[1]
+    surf = ex.extract(params)
+    if not v:
+        return surf.points
+    probs = ex.fused(params.nv)
+    if "k" in v:
+        tree = cKDTree(surf.points)
+        counts = np.array([len(n) for n in tree.query_ball_point(surf.points, v["r"] * cache.voxel_size)]) - 1
+        return surf.points[counts >= v["k"]]
+    if "tol" in v:
+        return surf.points[nms_keep(cache, probs, surf.rows, v["sigma"], v["tol"])]
+    bare = ex.extract(Params(tau=params.tau, gamma=params.gamma, nv=params.nv, subvoxel=False))
+    vox = (bare.points - cache.origin) / cache.voxel_size
+    return cache.origin + ridge_points(cache, probs, bare.rows, vox, v["sigma"], v["reach"]) * cache.voxel_size
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scores", help="a suite_score.py folder (SCENE/weights.npz)")
+    ap.add_argument("--suite", default=os.path.join(ROOT, "runs", "suite"))
+    a = ap.parse_args(argv)
+    params = Params()
+    means = {name: [] for name, _ in VARIANTS}
+    for npz in sorted(glob.glob(os.path.join(a.scores, "*", "weights.npz"))):
+        scene = os.path.basename(os.path.dirname(npz))
+        folder = os.path.join(a.suite, scene)
+        seen, whole = V.load_scene_references(folder, json.load(open(os.path.join(folder, "job.json")))["voxel_size"])
+        cache = load_cache(npz)
+        ex = Extractor(cache)
+        cells = []
+        for variant in VARIANTS:
+            m = V.measure(variant_points(cache, ex, params, variant), seen, surface=whole)
+            means[variant[0]].append(m["fscore_1vox"])
+            cells.append(f"{m['fscore_1vox']:.3f} ({m['precision_1vox']:.2f}/{m['recall_1vox']:.2f})")
+        print(f"{scene:18s} " + "  ".join(cells), flush=True)
+    for name, f in means.items():
+        print(f"{name:22s} F@1 voxel {np.mean(f):.4f} over {len(f)} scenes")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
