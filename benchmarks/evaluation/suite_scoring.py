@@ -22,7 +22,7 @@ the half; OUT/summary.json holds it all, OUT/table.txt the table (OUT/table.md t
 in Markdown).
 
 Resumable: each (scene, method) result is cached as OUT/SCENE/METHOD.json with the weights'
-SHA-256 and the scene's job.json hash; a rerun reuses what matches, here or in a sibling
+SHA-256, the scene's job.json hash, the settings and a hash of the package's code; a rerun reuses what matches, here or in a sibling
 folder of OUT (so the shipped weights are reconstructed once for all score folders), and
 reconstructs the rest. --split dev scores the dev half only (choose on it); report the
 test half.
@@ -85,6 +85,20 @@ def file_sha256(path: str) -> str:
     return h.hexdigest()
 
 
+def source_sha256(root: str = os.path.join(ROOT, "surfacenet_addon")) -> str:
+    """Hash of the reconstruction code: every .py file under root, by relative path and
+    content. Part of a result's cache key, so that a scoring after a code change runs again
+    instead of reusing what the old code made."""
+    h = hashlib.sha256()
+    for folder, dirs, files in sorted(os.walk(root)):
+        dirs.sort()
+        for name in sorted(f for f in files if f.endswith(".py")):
+            path = os.path.join(folder, name)
+            h.update(os.path.relpath(path, root).encode() + b"\0")
+            h.update(file_sha256(path).encode())
+    return h.hexdigest()
+
+
 def run_settings(tau: float | None = None, gamma: float | None = None, nv: int | None = None,
                  args: list[str] | None = None) -> dict:
     """The settings every reconstruction of a scoring runs with (and its results' cache key):
@@ -109,12 +123,15 @@ def run_settings(tau: float | None = None, gamma: float | None = None, nv: int |
     return s
 
 
-def result_key(method: str, weights_sha: str | None, job_sha: str, settings: dict | None = None) -> dict:
+def result_key(method: str, weights_sha: str | None, job_sha: str, settings: dict | None = None,
+               code_sha: str | None = None) -> dict:
     """What a cached result must match to be reused: the method (for a network, its weights'
-    hash), the scene's job.json hash and the reconstruction settings (run_settings)."""
+    hash), the scene's job.json hash, the reconstruction settings (run_settings) and the code
+    (source_sha256, computed when not given)."""
     return {"method": "photo-consistency" if method == "photo-consistency" else "surfacenet",
             "weights_sha256": weights_sha if method != "photo-consistency" else None,
-            "untrained": method == "untrained", "job_sha256": job_sha, "params": settings or run_settings()}
+            "untrained": method == "untrained", "job_sha256": job_sha, "params": settings or run_settings(),
+            "code_sha256": code_sha or source_sha256()}
 
 
 def find_cached(out: str, scene: str, label: str, key: dict) -> dict | None:
@@ -390,6 +407,7 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
                "weights_sha256": shas, "params": settings, "threads": threads, "missing_scenes": missing,
                "scenes": {}}
     results = {}
+    code_sha = source_sha256()
     for spec in specs:
         name = spec["name"]
         scene = os.path.join(suite, name)
@@ -397,7 +415,7 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
         refs = None
         results[name] = {}
         for m, w in methods.items():
-            key = result_key(m, shas[m], job_sha, settings)
+            key = result_key(m, shas[m], job_sha, settings, code_sha)
             cached = find_cached(out, name, m, key)
             if cached is None:
                 if refs is None:

@@ -128,6 +128,9 @@ def test_cached_results_are_found_by_key_here_or_in_a_sibling(tmp_path):
     assert S.find_cached(str(out), "floating_dev0", "shipped",
                          S.result_key("shipped", "abc", "job1", S.run_settings(tau=0.55))) is None
     assert S.result_key("shipped", "abc", "job1", S.run_settings(args=[])) == key
+    # results of other code are not reused
+    assert S.find_cached(str(out), "floating_dev0", "shipped",
+                         S.result_key("shipped", "abc", "job1", code_sha="other code")) is None
     assert S.run_settings(nv=5)["first_pass_nv"] == min(RunConfig.first_pass_nv or 5, 5)
     assert S.run_settings(nv=5, args=["--first-pass-nv", "4"])["first_pass_nv"] == 4
     assert S.run_settings(args=["--no-visibility-pass"])["first_pass_nv"] is None
@@ -159,3 +162,15 @@ def test_score_refuses_to_score_nothing(tmp_path):
     with pytest.raises(ValueError, match="nothing to score"):
         S.score(str(tmp_path / "suite"), str(tmp_path / "out"), None, shipped=False, baselines=False)
     assert S.main(["--out", str(tmp_path / "o"), "--suite", str(tmp_path / "none")]) == 2  # no suite rendered
+
+
+def test_the_code_hash_follows_every_source_file_and_nothing_else(tmp_path):
+    (tmp_path / "pkg" / "sub").mkdir(parents=True)
+    (tmp_path / "pkg" / "a.py").write_text("x = 1\n")
+    (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 2\n")
+    first = S.source_sha256(str(tmp_path / "pkg"))
+    (tmp_path / "pkg" / "notes.txt").write_text("not code")
+    assert S.source_sha256(str(tmp_path / "pkg")) == first
+    (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 3\n")
+    assert S.source_sha256(str(tmp_path / "pkg")) != first
+    assert len(S.source_sha256()) == 64  # the package itself
