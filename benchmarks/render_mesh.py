@@ -1,7 +1,8 @@
 """Render the mesh of a result cache (surface_mesh.py) to a PNG with Blender, for the docs.
 
     .venv/bin/python benchmarks/render_mesh.py result.npz --out picture.png
-        [--tau T --gamma G --nv N (default: the product's, job.Params)] [--direction 1 -1 0.8] [--width 800 --height 600] [--samples 32]
+        [--tau T --gamma G --nv N]   (default: the product's, job.Params)
+        [--direction 1 -1 0.8] [--width 800 --height 600] [--samples 32]
         [--dataset ../shared/data/dtu_scan9 --format dtu --view 0]   (from a photo's camera)
 
 The mesh is built in Blender's Python from the cache (no backend), put in the scene as the
