@@ -8,9 +8,10 @@
 
 Reconstructs a held-out scene of the training renderer (synthetic_scene.write_scene) or a
 scene folder made by benchmarks/cycles_scenes.py, once, with the default parameters
-(job.Params); then from its cache the points (surface_extraction) and the mesh (surface_mesh, default settings, and with pull 0: the bare iso-surface), the mesh sampled area-uniformly at 8 samples per voxel face area, both scored
-with validate.measure (DTU-style, in voxels; both clouds thinned to half a voxel). Prints one
-row per output and the mesh's size and build time.
+(job.Params); then from its cache the points (surface_extraction) and the mesh (surface_mesh,
+default settings, and with pull 0: the bare iso-surface), the mesh sampled area-uniformly at 8
+samples per voxel face area, both scored with validate.measure (DTU-style, in voxels; both
+clouds thinned to half a voxel). Prints one row per output and the mesh's size and build time.
 """
 from __future__ import annotations
 
