@@ -40,22 +40,29 @@ VARIANTS = [("defaults", {})] + [(f"neighbours r{r} k{k}", {"r": r, "k": k}) for
 AXIS_SHARE = 0.3827
 
 
-def cube_field(cache, probs, k: int, sigma: float) -> np.ndarray:
-    """The cube's fused probabilities as a dense s³ array (missing rows 0), smoothed."""
+def cube_fields(cache, probs, rows, sigma: float):
+    """For each cube that holds some of `rows`: (k, its fused probabilities as a dense s³
+    array (missing rows 0) smoothed by a Gaussian of sigma voxels, the indices into `rows` of
+    its rows). The cache's rows and `rows` are grouped by cube once, by sorting."""
     s = cache.cube_size
-    rows = np.flatnonzero(cache.voxel_cube == k)
-    loc = cache.voxel_coords[rows] - cache.cube_origins[k]
-    p = np.zeros((s, s, s), np.float32)
-    p[loc[:, 0], loc[:, 1], loc[:, 2]] = probs[rows]
-    return ndimage.gaussian_filter(p, sigma)
+    order = np.argsort(cache.voxel_cube, kind="stable")
+    by_cube = cache.voxel_cube[order]
+    row_cube = cache.voxel_cube[rows]
+    row_order = np.argsort(row_cube, kind="stable")
+    by_row_cube = row_cube[row_order]
+    for k in np.unique(row_cube):
+        mine = order[np.searchsorted(by_cube, k) : np.searchsorted(by_cube, k, "right")]
+        loc = cache.voxel_coords[mine] - cache.cube_origins[k]
+        p = np.zeros((s, s, s), np.float32)
+        p[loc[:, 0], loc[:, 1], loc[:, 2]] = probs[mine]
+        sel = row_order[np.searchsorted(by_row_cube, k) : np.searchsorted(by_row_cube, k, "right")]
+        yield k, ndimage.gaussian_filter(p, sigma), sel
 
 
 def nms_keep(cache, probs, rows, sigma: float, tol: float) -> np.ndarray:
     keep = np.zeros(len(rows), bool)
     s = cache.cube_size
-    for k in np.unique(cache.voxel_cube[rows]):
-        g = cube_field(cache, probs, k, sigma)
-        sel = np.flatnonzero(cache.voxel_cube[rows] == k)
+    for k, g, sel in cube_fields(cache, probs, rows, sigma):
         loc = cache.voxel_coords[rows[sel]] - cache.cube_origins[k]
         grad = np.stack(np.gradient(g), -1)[loc[:, 0], loc[:, 1], loc[:, 2]]
         n = grad / (np.linalg.norm(grad, axis=1, keepdims=True) + 1e-12)
@@ -66,16 +73,14 @@ def nms_keep(cache, probs, rows, sigma: float, tol: float) -> np.ndarray:
     return keep
 
 
-def ridge_points(cache, probs, rows, vox: np.ndarray, sigma: float, reach: float) -> np.ndarray:
-    """vox: (N, 3) the points in voxel units → the same moved onto the ridge."""
-    out = vox.copy()
+def ridge_points(cache, probs, rows, sigma: float, reach: float) -> np.ndarray:
+    """The rows' voxel centres (voxel units) moved onto the ridge of the smoothed probability."""
+    out = cache.voxel_coords[rows].astype(np.float64)
     steps = np.arange(-reach, reach + 1e-9, 0.25)
-    for k in np.unique(cache.voxel_cube[rows]):
-        g = cube_field(cache, probs, k, sigma)
+    for k, g, sel in cube_fields(cache, probs, rows, sigma):
         grad = np.gradient(g)
-        sel = np.flatnonzero(cache.voxel_cube[rows] == k)
-        x = vox[sel] - cache.cube_origins[k]
-        i = np.clip(np.rint(x).astype(int), 0, cache.cube_size - 1)
+        x = out[sel] - cache.cube_origins[k]
+        i = x.astype(int)
         tensor = np.empty((len(sel), 3, 3))
         for a in range(3):
             for b in range(a, 3):
@@ -89,21 +94,18 @@ def ridge_points(cache, probs, rows, vox: np.ndarray, sigma: float, reach: float
     return out
 
 
-def variant_points(cache, ex, params, variant) -> np.ndarray:
+def variant_points(cache, surf, probs, variant) -> np.ndarray:
+    """The points of one variant, from the defaults' surface `surf` and the fused `probs`."""
     v = variant[1]
-    surf = ex.extract(params)
     if not v:
         return surf.points
-    probs = ex.fused(params.nv)
     if "k" in v:
         tree = cKDTree(surf.points)
-        counts = np.array([len(n) for n in tree.query_ball_point(surf.points, v["r"] * cache.voxel_size)]) - 1
+        counts = tree.query_ball_point(surf.points, v["r"] * cache.voxel_size, return_length=True) - 1
         return surf.points[counts >= v["k"]]
     if "tol" in v:
         return surf.points[nms_keep(cache, probs, surf.rows, v["sigma"], v["tol"])]
-    bare = ex.extract(Params(tau=params.tau, gamma=params.gamma, nv=params.nv, subvoxel=False))
-    vox = (bare.points - cache.origin) / cache.voxel_size
-    return cache.origin + ridge_points(cache, probs, bare.rows, vox, v["sigma"], v["reach"]) * cache.voxel_size
+    return cache.origin + ridge_points(cache, probs, surf.rows, v["sigma"], v["reach"]) * cache.voxel_size
 
 
 def main(argv=None) -> int:
@@ -119,9 +121,10 @@ def main(argv=None) -> int:
         seen, whole = V.load_scene_references(folder, json.load(open(os.path.join(folder, "job.json")))["voxel_size"])
         cache = load_cache(npz)
         ex = Extractor(cache)
+        surf, probs = ex.extract(params), ex.fused(params.nv)
         cells = []
         for variant in VARIANTS:
-            m = V.measure(variant_points(cache, ex, params, variant), seen, surface=whole)
+            m = V.measure(variant_points(cache, surf, probs, variant), seen, surface=whole)
             means[variant[0]].append(m["fscore_1vox"])
             cells.append(f"{m['fscore_1vox']:.3f} ({m['precision_1vox']:.2f}/{m['recall_1vox']:.2f})")
         print(f"{scene:18s} " + "  ".join(cells), flush=True)
