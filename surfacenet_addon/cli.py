@@ -140,7 +140,6 @@ def build_parser() -> argparse.ArgumentParser:
                    **kw("first_pass_nv", default=None))
     r.add_argument("--skip-empty", action=argparse.BooleanOptionalAction, **kw("skip_empty"))
     r.add_argument("--no-backdrop-hull", dest="backdrop_hull", action="store_false", **kw("backdrop_hull"))
-    r.add_argument("--symmetries", type=int, **kw("symmetries"))
     r.add_argument("--up", **kw("up"))
     r.add_argument("--view-pair-weights", **kw("view_pair_weights"))
     r.add_argument("--full-resolution", dest="match_footprint", action="store_false", **kw("match_footprint"))
@@ -323,7 +322,7 @@ def cmd_reconstruct(a) -> int:
         view_pair_weights=a.view_pair_weights, method=a.method, pairs=a.pairs, fusion=a.fusion,
         rejection=a.rejection, visibility_pass=visibility_pass,
         first_pass_nv=a.first_pass_nv if a.first_pass_nv is not None else RunConfig.first_pass_nv,
-        skip_empty=bool(a.skip_empty), backdrop_hull=a.backdrop_hull, symmetries=a.symmetries, up=a.up, match_footprint=a.match_footprint, shard=shard,
+        skip_empty=bool(a.skip_empty), backdrop_hull=a.backdrop_hull, up=a.up, match_footprint=a.match_footprint, shard=shard,
     )
     job = Job(cameras=cams, bbox=bbox, voxel_size=voxel, config=config, outputs=paths)
     if not a.quiet:

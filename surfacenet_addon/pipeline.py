@@ -48,7 +48,6 @@ from .backdrop_hull import backdrop_views, cubes_outside_hull
 from .geometry.volume import core_mask, cube_margin
 from .network.inference import optimise
 from .network.network_frame import InFrame, camera_up, choose_frame
-from .network.symmetries import SymmetryAveraged
 from .network.surfacenet import SurfaceNet
 from .network.weights import load_weights
 from .cube_plan import JobPlan, plan_cubes
@@ -280,8 +279,6 @@ def load_runtime(job: Job, plan: RunPlan, progress, clock: _Clock) -> Runtime:
     def device_model(rt):
         if isinstance(model, SurfaceNet):
             fast = optimise(model, rt)
-            if cfg.symmetries > 1:
-                fast = SymmetryAveraged(fast, cfg.symmetries)
             return fast if frame.identity else InFrame(fast, frame)
         return rt.prepare_model(copy.deepcopy(model))
 

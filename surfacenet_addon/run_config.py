@@ -131,10 +131,6 @@ class RunConfig:
                                         "show wholly on it (a silhouette test; views with neither carve nothing; "
                                         "--no-backdrop-hull: never)")
     """The silhouette test before the network (backdrop_hull.py)."""
-    symmetries: int = setting(1, "average the network's probability over this many turned copies of each cube pair "
-                                 "(quarter turns about the up, the views swapped: network/symmetries.py); "
-                                 "n times the network's work", choices=(1, 2, 4, 8))
-    """Test-time symmetry averaging (network/symmetries.py); 1: off."""
     up: str = setting("auto", "the scene's up, the axis the network takes as its z (auto: from the cameras' up "
                               "vectors)", choices=("auto", *UP_CHOICES))
     """The scene's up for the network (network_frame.py)."""
