@@ -6,7 +6,12 @@ post-processes none of which the product uses:
 - nms: keep a point only where the fused probability, smoothed (Gaussian σ voxels), is at
   least that of its two neighbours along the smoothed gradient, less a tolerance (a thin band);
 - ridge: move each point along the normal of the smoothed probability's structure tensor to
-  the highest value within ±reach voxels (the band's ridge).
+  the highest value within ±reach voxels (the band's ridge);
+- shift: move every point δ voxels away from the cameras along the normal of its neighbours
+  (undoing a band offset towards the cameras, if there were one).
+
+Before the variants each scene's line gives the defaults' points' signed offset from the true
+surface along its camera-facing normal (median and quartiles, voxels; points within 2 voxels).
 
     .venv-backend/bin/python benchmarks/extraction_variants.py runs/suite_scores/NAME [--suite runs/suite]
 
@@ -34,7 +39,8 @@ from surfacenet_addon.job import Params  # noqa: E402
 
 VARIANTS = [("defaults", {})] + [(f"neighbours r{r} k{k}", {"r": r, "k": k}) for r in (1.5, 2.5) for k in (4, 8)] \
     + [("nms σ1", {"sigma": 1.0, "tol": 0.0}), ("nms σ1 tol 0.1", {"sigma": 1.0, "tol": 0.1})] \
-    + [("ridge σ0.7 reach 2", {"sigma": 0.7, "reach": 2.0})]
+    + [("ridge σ0.7 reach 2", {"sigma": 0.7, "reach": 2.0})] \
+    + [(f"shift {d} voxel", {"shift": d}) for d in (0.25, 0.5)]
 #: The 13 directions of a 3-D non-maximum suppression: a gradient component counts when it is
 #: at least sin(22.5°) of the gradient's length.
 AXIS_SHARE = 0.3827
@@ -94,11 +100,38 @@ def ridge_points(cache, probs, rows, sigma: float, reach: float) -> np.ndarray:
     return out
 
 
-def variant_points(cache, surf, probs, variant) -> np.ndarray:
+def camera_centres(job: dict) -> np.ndarray:
+    """(V, 3) world centres −Rᵀt of a job.json's cameras."""
+    return np.array([-np.array(c["R"]).T @ np.array(c["t"]) for c in job["cameras"]])
+
+
+def facing_normals(points: np.ndarray, centres: np.ndarray, k: int = 16) -> np.ndarray:
+    """Unit normals of a cloud (the least-variance axis of each point's k neighbours), each
+    turned to the side where most of the cameras are."""
+    _, idx = cKDTree(points).query(points, k=min(k, len(points)))
+    nb = points[idx] - points[idx].mean(1, keepdims=True)
+    n = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))[1][:, :, 0]
+    to_cam = centres[None] - points[:, None]
+    to_cam /= np.linalg.norm(to_cam, axis=2, keepdims=True)
+    side = np.sign(np.einsum("nj,ncj->nc", n, to_cam).sum(1))
+    return n * np.where(side == 0, 1.0, side)[:, None]
+
+
+def signed_offsets(points: np.ndarray, surface: np.ndarray, centres: np.ndarray, voxel: float) -> np.ndarray:
+    """Each point's offset from its nearest surface sample along that sample's camera-facing
+    normal, in voxels (positive: towards the cameras), for the points within 2 voxels."""
+    d, i = cKDTree(surface).query(points)
+    off = np.einsum("nj,nj->n", points - surface[i], facing_normals(surface, centres)[i]) / voxel
+    return off[d < 2 * voxel]
+
+
+def variant_points(cache, surf, probs, variant, centres) -> np.ndarray:
     """The points of one variant, from the defaults' surface `surf` and the fused `probs`."""
     v = variant[1]
     if not v:
         return surf.points
+    if "shift" in v:
+        return surf.points - v["shift"] * cache.voxel_size * facing_normals(surf.points, centres)
     if "k" in v:
         tree = cKDTree(surf.points)
         counts = tree.query_ball_point(surf.points, v["r"] * cache.voxel_size, return_length=True) - 1
@@ -115,19 +148,27 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     params = Params()
     means = {name: [] for name, _ in VARIANTS}
+    offsets = []
     for npz in sorted(glob.glob(os.path.join(a.scores, "*", "weights.npz"))):
         scene = os.path.basename(os.path.dirname(npz))
         folder = os.path.join(a.suite, scene)
-        seen, whole = V.load_scene_references(folder, json.load(open(os.path.join(folder, "job.json")))["voxel_size"])
+        job = json.load(open(os.path.join(folder, "job.json")))
+        seen, whole = V.load_scene_references(folder, job["voxel_size"])
+        centres = camera_centres(job)
         cache = load_cache(npz)
         ex = Extractor(cache)
         surf, probs = ex.extract(params), ex.fused(params.nv)
-        cells = []
+        off = signed_offsets(surf.points, whole.points, centres, cache.voxel_size)
+        offsets.append(off)
+        cells = [f"offset {np.median(off):+.2f} [{np.percentile(off, 25):+.2f}, {np.percentile(off, 75):+.2f}]"]
         for variant in VARIANTS:
-            m = V.measure(variant_points(cache, surf, probs, variant), seen, surface=whole)
+            m = V.measure(variant_points(cache, surf, probs, variant, centres), seen, surface=whole)
             means[variant[0]].append(m["fscore_1vox"])
             cells.append(f"{m['fscore_1vox']:.3f} ({m['precision_1vox']:.2f}/{m['recall_1vox']:.2f})")
         print(f"{scene:18s} " + "  ".join(cells), flush=True)
+    off = np.concatenate(offsets)
+    print(f"signed offset from the surface, all scenes: median {np.median(off):+.2f}, quartiles "
+          f"{np.percentile(off, 25):+.2f} / {np.percentile(off, 75):+.2f} voxel over {len(off):,} points")
     for name, f in means.items():
         print(f"{name:22s} F@1 voxel {np.mean(f):.4f} over {len(f)} scenes")
     return 0
