@@ -68,10 +68,10 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
         default=RunConfig.visibility_pass,
     )
     backdrop_hull: BoolProperty(
-        name="Skip Dark Backdrop",
-        description="Skip, before the network, the parts of the volume that some photo shows only as a dark "
-                    "or transparent backdrop (a turntable or studio shot, a render with a transparent film); "
-                    "photos with neither skip nothing",
+        name="Skip Plain Backdrop",
+        description="Skip, before the network, the parts of the volume that some photo shows only as a dark, "
+                    "one-colour or transparent backdrop (a turntable or studio shot, a render against the world "
+                    "colour or with a transparent film); photos with none of these skip nothing",
         default=RunConfig.backdrop_hull,
     )
     scene_up: EnumProperty(

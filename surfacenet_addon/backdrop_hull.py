@@ -1,7 +1,8 @@
-"""No work where a dark backdrop shows: a silhouette test that skips cubes before the network.
+"""No work where a plain backdrop shows: a silhouette test that skips cubes before the network.
 
-Turntable and studio captures (Middlebury's dino and temple, an object on black velvet, a
-render against a dark world) show the object against a dark backdrop. Whatever lies
+Turntable and studio captures (Middlebury's dino and temple, an object on black velvet) and
+renders of an object against Blender's world colour show the object against a backdrop that
+is dark, or one flat colour. Whatever lies
 inside a cube projects, in every view, onto a pixel that shows either it or whatever hides
 it, and neither is backdrop. So a block of space that one view sees wholly inside its
 picture and on backdrop pixels only holds no surface, a cube whose core is tiled by such
@@ -12,12 +13,16 @@ reach the cache, so that the floaters the network finds in a black, textureless 
 (photo-consistent everywhere) never become points.
 
 Which views can tell: those whose border ring is dark throughout (the 99.9th percentile of
-its brightest channel at most DARK_LEVEL) and that show something brighter. A view where the
-object crosses the border, a bright or textured background, or a black picture fails that
-and carves nothing. In a view that can tell, a pixel is backdrop when its
-brightest channel stays within FOREGROUND_MARGIN of the ring's 99.9th percentile; the
-foreground is grown by GROW_PX pixels before a block's projected box is tested, so a surface
-point next to a block's faces or blurred into the backdrop still keeps the cube.
+its brightest channel at most DARK_LEVEL), or one flat colour throughout (each channel's
+0.1st to 99.9th percentile within FLAT_SPREAD levels: a render's world colour, which is
+noise-free; a photographed wall or sweep has more shading and grain than that), and that
+show something else. A view where the object crosses the border, a textured or shaded
+background (a ground, a room), or a picture of nothing fails that and carves nothing. In a
+view with a dark ring, a pixel is backdrop when its brightest channel stays within
+FOREGROUND_MARGIN of the ring's 99.9th percentile; with a flat ring, when every channel stays
+within FOREGROUND_MARGIN of the ring's range. The foreground is grown by GROW_PX pixels
+before a block's projected box is tested, so a surface point next to a block's faces or
+blurred into the backdrop still keeps the cube.
 
 A photo with an alpha channel that leaves part of the picture transparent (a Blender render
 with Film > Transparent, a masked photo, NeRF's synthetic sets) says the same exactly: its
@@ -37,7 +42,10 @@ from .geometry.volume import VoxelGrid, cube_margin
 DARK_LEVEL = 60
 """Brightest channel (0–255) that the border ring's 99.9th percentile may reach."""
 FOREGROUND_MARGIN = 10
-"""A pixel brighter than the ring's 99.9th percentile by more than this is not backdrop."""
+"""A pixel brighter than the ring's 99.9th percentile by more than this (dark ring), or with a
+channel this far outside the ring's range (flat ring), is not backdrop."""
+FLAT_SPREAD = 6
+"""Levels (0–255) that each channel of a flat ring may span, 0.1st to 99.9th percentile."""
 RING_FRACTION = 0.03
 """Width of the border ring, as a fraction of the picture's shorter side (at least 2 px)."""
 GROW_PX = 3
@@ -51,32 +59,54 @@ soft edge of an anti-aliased or blurred silhouette stays object."""
 
 @dataclass(frozen=True)
 class Backdrop:
-    """What one view's border says: whether its backdrop is dark, and the level a pixel must
-    pass to be something else."""
+    """What one view's border says: what kind of backdrop it shows, and how a pixel tells
+    itself from it."""
 
-    usable: bool
+    kind: str
+    """"dark", "flat" or "none" (the view cannot tell backdrop from the rest)."""
     level: float
-    """Brightest channel above which a pixel is not backdrop (meaningful when usable)."""
-    ring_median: float
-    ring_p999: float
+    """dark: brightest channel above which a pixel is not backdrop."""
+    low: tuple = (0, 0, 0)
+    high: tuple = (255, 255, 255)
+    """flat: per channel, the values outside which a pixel is not backdrop."""
+
+    @property
+    def usable(self) -> bool:
+        return self.kind != "none"
+
+
+def _ring(image: np.ndarray) -> np.ndarray:
+    """(N, C) the pixels of the picture's border ring (RING_FRACTION of its shorter side)."""
+    h, w = image.shape[:2]
+    b = max(2, int(RING_FRACTION * min(h, w)))
+    return np.concatenate([image[:b].reshape(-1, image.shape[2]), image[-b:].reshape(-1, image.shape[2]),
+                           image[b:-b, :b].reshape(-1, image.shape[2]), image[b:-b, -b:].reshape(-1, image.shape[2])])
 
 
 def backdrop_of(image: np.ndarray) -> Backdrop:
-    """image (H, W, 3) uint8 → its Backdrop, from the border ring's brightest channel."""
-    h, w = image.shape[:2]
-    b = max(2, int(RING_FRACTION * min(h, w)))
-    bright = image.max(axis=2)
-    ring = np.concatenate([bright[:b].ravel(), bright[-b:].ravel(), bright[b:-b, :b].ravel(), bright[b:-b, -b:].ravel()])
-    med, p999 = (float(v) for v in np.percentile(ring, [50, 99.9]))
-    usable = p999 <= DARK_LEVEL
-    level = p999 + FOREGROUND_MARGIN
-    if usable and (bright > level).mean() < MIN_FOREGROUND:
-        usable = False
-    return Backdrop(usable, level, med, p999)
+    """image (H, W, 3) uint8 → its Backdrop, from the border ring: dark (its brightest
+    channel), else one flat colour (each channel), else none."""
+    ring = _ring(image).astype(np.float32)
+    p999 = float(np.percentile(ring.max(axis=1), 99.9))
+    lo, hi = np.percentile(ring, [0.1, 99.9], axis=0)
+    if (hi - lo).max() <= FLAT_SPREAD:
+        # flat before dark: a dark world's flat colour tells a darker shadow on the object
+        # from itself, where the dark rule would carve it
+        bd = Backdrop("flat", p999, tuple(float(v) - FOREGROUND_MARGIN for v in lo),
+                      tuple(float(v) + FOREGROUND_MARGIN for v in hi))
+    elif p999 <= DARK_LEVEL:
+        bd = Backdrop("dark", p999 + FOREGROUND_MARGIN)
+    else:
+        return Backdrop("none", p999)
+    if foreground(image, bd).mean() < MIN_FOREGROUND:  # nothing but backdrop in view
+        return Backdrop("none", p999)
+    return bd
 
 
 def foreground(image: np.ndarray, backdrop: Backdrop) -> np.ndarray:
     """(H, W) bool: the pixels that are not backdrop."""
+    if backdrop.kind == "flat":
+        return ((image < np.array(backdrop.low)) | (image > np.array(backdrop.high))).any(axis=2)
     return image.max(axis=2) > backdrop.level
 
 
@@ -128,7 +158,9 @@ class BackdropViews:
     views: int
     """Views of the job, usable or not."""
     from_alpha: int = 0
-    """How many of the usable views were told by their photo's alpha, not by a dark backdrop."""
+    """How many of the usable views were told by their photo's alpha, not by their colours."""
+    flat: int = 0
+    """How many were told by a flat-coloured (not dark) backdrop."""
 
     def on_backdrop(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) world points → (N,) bool: some view shows the point on its backdrop."""
@@ -144,19 +176,20 @@ class BackdropViews:
 def backdrop_views(cameras, images) -> BackdropViews | None:
     """The job's cameras and their photos at the cameras' sizes, (H, W, 3) uint8 or (H, W, 4)
     with alpha last (any iterable: a generator keeps one photo in memory at a time) → the
-    views with a transparent or dark backdrop, or None when no view has one. A photo's alpha
-    decides where it has transparent pixels; elsewhere its colours do."""
-    cams, seen, from_alpha = [], [], 0
+    views with a transparent, dark or flat-coloured backdrop, or None when no view has one. A
+    photo's alpha decides where it has transparent pixels; elsewhere its colours do."""
+    cams, seen, from_alpha, flat = [], [], 0, 0
     for cam, img in zip(cameras, images):
         fg = silhouette_in_alpha(img[..., 3]) if img.shape[2] == 4 else None
         from_alpha += fg is not None
         if fg is None:
             bd = backdrop_of(img[..., :3])
             fg = foreground(img[..., :3], bd) if bd.usable else None
+            flat += bd.kind == "flat"
         if fg is not None:
             cams.append(cam)
             seen.append(grow(fg, GROW_PX))
-    return BackdropViews(cams, seen, len(cameras), from_alpha) if cams else None
+    return BackdropViews(cams, seen, len(cameras), from_alpha, flat) if cams else None
 
 
 SPLITS = 4

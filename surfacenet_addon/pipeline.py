@@ -192,15 +192,17 @@ def plan_run(job: Job, inputs: PassInputs, progress, log, clock: _Clock) -> RunP
         outside = np.zeros(len(origins), bool)
         if backdrop is not None:
             outside = cubes_outside_hull(backdrop, grid, origins, job.cube_size)
-            log(f"backdrop test: {len(backdrop.cameras)} of {backdrop.views} views have a dark or transparent "
-                f"backdrop ({backdrop.from_alpha} told by alpha); {int(outside.sum())} of {len(origins)} cubes fall on it")
+            log(f"backdrop test: {len(backdrop.cameras)} of {backdrop.views} views have a dark, flat or transparent "
+                f"backdrop ({backdrop.from_alpha} told by alpha, {backdrop.flat} flat); {int(outside.sum())} of "
+                f"{len(origins)} cubes fall on it")
         if outside.all():  # every cube on the backdrop: the test misread the photos, it decides nothing
             log("backdrop test: every cube falls on the backdrop; running every cube, dropping no voxel")
             outside, backdrop = np.zeros(len(origins), bool), None
         origins, pairs, weights = origins[~outside], pairs[~outside], weights[~outside]
         counts = {**counts, "cubes_outside_hull": int(outside.sum()),
                   "backdrop_views": len(backdrop.cameras) if backdrop is not None else 0,
-                  "backdrop_views_alpha": backdrop.from_alpha if backdrop is not None else 0}
+                  "backdrop_views_alpha": backdrop.from_alpha if backdrop is not None else 0,
+                  "backdrop_views_flat": backdrop.flat if backdrop is not None else 0}
         cubes = (grid, origins, pairs, weights, counts)
     if planned is None and inputs.occupied_points is not None:
         pad = (job.config.coarse or CoarsePass()).pad
@@ -349,7 +351,7 @@ class LoopResult:
     cube_done: np.ndarray
     """(C,) the network ran on the cube here or in the first run (False: another shard's)."""
     on_backdrop: int
-    """Candidate voxels dropped because a view shows them on its dark backdrop."""
+    """Candidate voxels dropped because a view shows them on its backdrop."""
     t_cache: float
     """When the read-back began (the extract stage's clock)."""
 
@@ -408,7 +410,7 @@ def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inpu
                     continue
                 local, probs, colors = cand
                 coords = (origins[c] + local).astype(np.int32)
-                if plan.backdrop is not None:  # floaters in a dark backdrop: never candidates
+                if plan.backdrop is not None:  # floaters in a plain backdrop: never candidates
                     keep = ~plan.backdrop.on_backdrop(grid.centers(coords))
                     on_backdrop += int((~keep).sum())
                     if not keep.all():

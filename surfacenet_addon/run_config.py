@@ -127,7 +127,7 @@ class RunConfig:
     skip_empty: bool = setting(False, "run a coarse pass (2x voxels) first and the network only on the cubes near "
                                       "the surface it finds; never on a shard")
     """Coarse pass first (empty_space.py, pipeline.coarse_pass)."""
-    backdrop_hull: bool = setting(True, "skip the cubes that the views with a dark or transparent (alpha) backdrop "
+    backdrop_hull: bool = setting(True, "skip the cubes that the views with a dark, one-colour or transparent (alpha) backdrop "
                                         "show wholly on it (a silhouette test; views with neither carve nothing; "
                                         "--no-backdrop-hull: never)")
     """The silhouette test before the network (backdrop_hull.py)."""

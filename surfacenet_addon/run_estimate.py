@@ -172,7 +172,7 @@ def describe(bbox, voxel_size: float, cube_size: int, nv: int, first_pass_nv: in
     runs = "two runs, " if visibility_pass else ""
     line = (f"estimate: {grid[0]}×{grid[1]}×{grid[2]} voxels, {cubes:,} cubes of {cube_size}³; network at most "
             f"{format_seconds(secs)} ({runs}{pairs} pairs per cube, {prec} on {kind}; less where the backdrop test "
-            f"skips cubes on a dark or transparent backdrop), memory about {format_bytes(memory_bytes(grid, nv, image_pixels, cube_size))}")
+            f"skips cubes on a plain backdrop), memory about {format_bytes(memory_bytes(grid, nv, image_pixels, cube_size))}")
     if (kind, prec) == ("cpu-avx2", "bf16"):
         line += "; bf16 is emulated on this CPU (no AVX-512-BF16 or AMX): use fp32"
     return line

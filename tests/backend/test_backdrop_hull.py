@@ -1,10 +1,11 @@
-"""The backdrop test: cubes that a view sees wholly on a dark backdrop are skipped
-(backdrop_hull.py), and nothing else is."""
+"""The backdrop test: cubes that a view sees wholly on a dark, flat-coloured or transparent
+backdrop are skipped (backdrop_hull.py), and nothing else is."""
 import numpy as np
 import pytest
 
-from surfacenet_addon.backdrop_hull import (ALPHA_LEVEL, DARK_LEVEL, GROW_PX, backdrop_of, backdrop_views,
-                                            cubes_outside_hull, grow, silhouette_in_alpha)
+from surfacenet_addon.backdrop_hull import (ALPHA_LEVEL, DARK_LEVEL, FLAT_SPREAD, FOREGROUND_MARGIN, GROW_PX,
+                                            backdrop_of, backdrop_views, cubes_outside_hull, foreground, grow,
+                                            silhouette_in_alpha)
 from surfacenet_addon.geometry.camera import Camera
 from surfacenet_addon.geometry.volume import cube_margin, make_grid, tile_cubes
 from surfacenet_addon.job import Job
@@ -50,12 +51,18 @@ def cube_of_point(grid, origins, pts, s=32):
     return np.where(inside.any(1), inside.argmax(1), -1)
 
 
-def test_the_cubes_around_an_object_on_a_dark_backdrop_are_skipped_and_its_own_are_kept():
+@pytest.mark.parametrize("grain", [0, 20])
+def test_the_cubes_around_an_object_on_a_dark_backdrop_are_skipped_and_its_own_are_kept(grain):
+    """Black velvet, one flat level (read by the flat rule) or grainy (by the dark rule)."""
     cams = ring_cameras()
     grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)  # 80³ voxels: 4³ cubes of 26-voxel cores
     origins = tile_cubes(grid, 32)
     obj = sphere_points([0.3, -0.2, 0.1], 0.5)
-    views = backdrop_views(cams, photos_of(obj, cams))
+    rng = np.random.default_rng(6)
+    photos = [np.where(p == 8, rng.integers(0, grain + 1, p.shape), p).astype(np.uint8) if grain else p
+              for p in photos_of(obj, cams)]
+    assert backdrop_of(photos[0]).kind == ("dark" if grain else "flat")
+    views = backdrop_views(cams, photos)
     assert views is not None and len(views.cameras) == views.views == len(cams)
     outside = cubes_outside_hull(views, grid, origins, 32)
     holding = np.unique(cube_of_point(grid, origins, obj))
@@ -67,15 +74,19 @@ def test_the_cubes_around_an_object_on_a_dark_backdrop_are_skipped_and_its_own_a
     assert outside.sum() >= len(origins) // 2  # most of a loose box is air on the backdrop
 
 
-@pytest.mark.parametrize("what", ["bright", "textured", "object on the border", "nothing in view"])
-def test_views_without_a_dark_backdrop_skip_nothing(what):
+@pytest.mark.parametrize("what", ["shaded", "grainy", "textured", "object on the border", "nothing in view"])
+def test_views_without_a_dark_or_flat_backdrop_skip_nothing(what):
     cams = ring_cameras()
     grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
     origins = tile_cubes(grid, 32)
     obj = sphere_points([0.3, -0.2, 0.1], 0.5)
     rng = np.random.default_rng(3)
-    if what == "bright":  # a grey world behind the object, as most of the suite's renders
-        photos = photos_of(obj, cams, backdrop=150)
+    if what == "shaded":  # a lit grey sweep: brighter towards the top, by more than FLAT_SPREAD
+        ramp = np.linspace(170, 140, H).astype(np.uint8)[:, None, None]
+        photos = [np.where(p == 8, ramp, p) for p in photos_of(obj, cams)]
+    elif what == "grainy":  # a photographed wall: one colour, with a camera's grain
+        photos = [np.where(p == 8, rng.integers(140, 150 + FLAT_SPREAD, p.shape), p).astype(np.uint8)
+                  for p in photos_of(obj, cams)]
     elif what == "textured":  # a dim room: dark on average, brighter things in the border
         photos = [np.maximum(p, rng.integers(0, 2 * DARK_LEVEL, p.shape).astype(np.uint8)) for p in photos_of(obj, cams)]
     elif what == "object on the border":  # the object fills the picture and crosses its border
@@ -84,6 +95,45 @@ def test_views_without_a_dark_backdrop_skip_nothing(what):
         photos = [np.full((H, W, 3), 5, np.uint8) for _ in cams]
     assert backdrop_views(cams, photos) is None
     assert not backdrop_of(photos[0]).usable
+
+
+def test_a_flat_world_colour_clears_what_a_dark_backdrop_does():
+    """A render against Blender's world colour (one flat colour, a level of noise at most):
+    the same cubes are skipped as on a black backdrop, none of the object's, and the views
+    are counted as flat."""
+    cams = ring_cameras()
+    grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
+    origins = tile_cubes(grid, 32)
+    obj = sphere_points([0.3, -0.2, 0.1], 0.5)
+    dark = photos_of(obj, cams)
+    rng = np.random.default_rng(4)
+    world = np.array([150, 160, 120], np.uint8)
+    flat = [np.where(p == 8, world + rng.integers(0, 2, p.shape).astype(np.uint8), p) for p in dark]
+    assert backdrop_of(flat[0]).kind == "flat"
+    views = backdrop_views(cams, flat)
+    assert views is not None and views.flat == len(views.cameras) == len(cams)
+    outside = cubes_outside_hull(views, grid, origins, 32)
+    assert np.array_equal(outside, cubes_outside_hull(backdrop_views(cams, dark), grid, origins, 32))
+    assert outside.sum() >= len(origins) // 2
+    assert not outside[np.unique(cube_of_point(grid, origins, obj))].any()
+    assert not views.on_backdrop(obj).any()
+
+
+def test_a_flat_dark_world_keeps_a_shadow_darker_than_itself():
+    """A dark world of one colour is read by the flat rule: an object's shadow darker than the
+    world (by more than FOREGROUND_MARGIN) is object, where the dark rule (everything no
+    brighter than the border) would carve it; in a dark but uneven border the dark rule reads."""
+    img = np.full((H, W, 3), 30, np.uint8)
+    img[40:80, 60:100] = 200  # the lit side
+    img[40:80, 40:60] = 30 - FOREGROUND_MARGIN - 5  # the shadowed side, darker than the world
+    bd = backdrop_of(img)
+    assert bd.kind == "flat"
+    fg = foreground(img, bd)
+    assert fg[50, 45] and fg[50, 70] and not fg[10, 10]
+    uneven = img.copy()
+    uneven[:, :20] = np.linspace(10, 50, 20).astype(np.uint8)[None, :, None]  # a dim gradient
+    bd = backdrop_of(uneven)
+    assert bd.kind == "dark" and not foreground(uneven, bd)[50, 45] and foreground(uneven, bd)[50, 70]
 
 
 def test_a_cube_partly_outside_a_view_is_not_skipped_by_that_view():
@@ -140,6 +190,7 @@ def test_a_run_on_a_dark_backdrop_skips_the_air_before_the_network(tmp_path):
     fast = reconstruct(job)
     skipped = fast.report["cubes_outside_hull"]
     assert "cubes_outside_hull" not in full.report and fast.report["backdrop_views"] == len(cams)
+    assert fast.report["backdrop_views_flat"] == len(cams)  # black of one level: read as flat
     assert skipped > 0 and fast.report["cubes_processed"] + skipped == full.report["cubes_processed"]
     # The candidates are the full run's, voxel for voxel, less those a view shows on the backdrop.
     views = backdrop_views(cams, [cv2.imread(c.image_path)[:, :, ::-1] for c in cams])
