@@ -127,9 +127,9 @@ class RunConfig:
     skip_empty: bool = setting(False, "run a coarse pass (2x voxels) first and the network only on the cubes near "
                                       "the surface it finds; never on a shard")
     """Coarse pass first (empty_space.py, pipeline.coarse_pass)."""
-    backdrop_hull: bool = setting(True, "skip the cubes that the views with a dark, one-colour or transparent (alpha) backdrop "
-                                        "show wholly on it (a silhouette test; views with neither carve nothing; "
-                                        "--no-backdrop-hull: never)")
+    backdrop_hull: bool = setting(True, "skip the cubes that the views with a dark, one-colour or transparent "
+                                        "(alpha) backdrop show wholly on it (a silhouette test; other views carve "
+                                        "nothing; --no-backdrop-hull: never)")
     """The silhouette test before the network (backdrop_hull.py)."""
     up: str = setting("auto", "the scene's up, the axis the network takes as its z (auto: from the cameras' up "
                               "vectors)", choices=("auto", *UP_CHOICES))
