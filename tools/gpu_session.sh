@@ -6,10 +6,10 @@
 #   1. bench --device cuda: cube pairs per second and the FLOP rate against the matmul peak;
 #   2. DTU scan 9 end to end on the GPU, defaults (the CPU figure is in docs/BENCHMARKS.md);
 #   3. a fine-tune of the shipped file (l5 24, BatchNorm frozen: docs/MODEL_CARD.md, "The
-#      curve on the dev half") on the GPU for the minutes left before BUDGET_S (from the start of this script),
-#      a whole cosine from LR over them, batch BATCH, the torch renderer's scenes mixed half and
-#      half with the carried Blender scenes (the renderer alone when none were carried); the
-#      network comes back as $OUT/surfacenet_gpu.pt (fp16) with train.log (cubes per second).
+#      curve on the dev half") on the GPU for the minutes left before BUDGET_S (from the start
+#      of this script), a whole cosine from LR over them, batch BATCH, the torch renderer's
+#      scenes mixed half and half with the carried Blender scenes (the renderer alone when none
+#      were carried); the network comes back as $OUT/surfacenet_gpu.pt (fp16) with train.log (cubes per second).
 #      Each call starts afresh from the shipped file.
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/tmp/gpu_out}; mkdir -p "$OUT"

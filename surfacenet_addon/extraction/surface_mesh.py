@@ -25,7 +25,7 @@ the band's centre: the mean sub-voxel centre (subvoxel.py, the points' own posit
 inside voxels of its crossing edges. The sheets come within a fraction of a voxel of each
 other and of the surface, still apart (at 1 they would lie on and through each other); on a
 held-out scene of the training renderer this
-took the samples' median accuracy from 1.33 to 1.01 voxels (docs/MODEL_CARD.md, "Mesh").
+took the samples' median accuracy from 1.73 to 1.43 voxels (docs/MODEL_CARD.md, "Mesh").
 
 Vertex colours: each vertex takes the mean colour (`voxel_colors`) of the inside voxels of its
 crossing edges. Small islands: connected components with fewer than
