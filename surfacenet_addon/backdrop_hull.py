@@ -77,15 +77,14 @@ class Backdrop:
 
 def _ring(image: np.ndarray) -> np.ndarray:
     """(N, C) the pixels of the picture's border ring (RING_FRACTION of its shorter side)."""
-    h, w = image.shape[:2]
+    h, w, c = image.shape
     b = max(2, int(RING_FRACTION * min(h, w)))
-    return np.concatenate([image[:b].reshape(-1, image.shape[2]), image[-b:].reshape(-1, image.shape[2]),
-                           image[b:-b, :b].reshape(-1, image.shape[2]), image[b:-b, -b:].reshape(-1, image.shape[2])])
+    return np.concatenate([part.reshape(-1, c) for part in (image[:b], image[-b:], image[b:-b, :b], image[b:-b, -b:])])
 
 
 def backdrop_of(image: np.ndarray) -> Backdrop:
-    """image (H, W, 3) uint8 → its Backdrop, from the border ring: dark (its brightest
-    channel), else one flat colour (each channel), else none."""
+    """image (H, W, 3) uint8 → its Backdrop, from the border ring: one flat colour (each
+    channel's spread), else dark (its brightest channel), else none."""
     ring = _ring(image).astype(np.float32)
     p999 = float(np.percentile(ring.max(axis=1), 99.9))
     lo, hi = np.percentile(ring, [0.1, 99.9], axis=0)
