@@ -125,13 +125,14 @@ def signed_offsets(points: np.ndarray, surface: np.ndarray, centres: np.ndarray,
     return off[d < 2 * voxel]
 
 
-def variant_points(cache, surf, probs, variant, centres) -> np.ndarray:
-    """The points of one variant, from the defaults' surface `surf` and the fused `probs`."""
+def variant_points(cache, surf, probs, variant, normals) -> np.ndarray:
+    """The points of one variant, from the defaults' surface `surf`, the fused `probs` and the
+    points' camera-facing `normals`."""
     v = variant[1]
     if not v:
         return surf.points
     if "shift" in v:
-        return surf.points - v["shift"] * cache.voxel_size * facing_normals(surf.points, centres)
+        return surf.points - v["shift"] * cache.voxel_size * normals
     if "k" in v:
         tree = cKDTree(surf.points)
         counts = tree.query_ball_point(surf.points, v["r"] * cache.voxel_size, return_length=True) - 1
@@ -160,9 +161,10 @@ def main(argv=None) -> int:
         surf, probs = ex.extract(params), ex.fused(params.nv)
         off = signed_offsets(surf.points, whole.points, centres, cache.voxel_size)
         offsets.append(off)
+        normals = facing_normals(surf.points, centres)  # once per scene, for every shift
         cells = [f"offset {np.median(off):+.2f} [{np.percentile(off, 25):+.2f}, {np.percentile(off, 75):+.2f}]"]
         for variant in VARIANTS:
-            m = V.measure(variant_points(cache, surf, probs, variant, centres), seen, surface=whole)
+            m = V.measure(variant_points(cache, surf, probs, variant, normals), seen, surface=whole)
             means[variant[0]].append(m["fscore_1vox"])
             cells.append(f"{m['fscore_1vox']:.3f} ({m['precision_1vox']:.2f}/{m['recall_1vox']:.2f})")
         print(f"{scene:18s} " + "  ".join(cells), flush=True)

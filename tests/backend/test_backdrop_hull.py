@@ -97,13 +97,24 @@ def test_views_without_a_dark_or_flat_backdrop_skip_nothing(what):
     assert not backdrop_of(photos[0]).usable
 
 
+def assert_clears_what_the_dark_photos_do(views, cams, dark, obj):
+    """views (read from other photos of obj) skip the cubes of a loose 4³-cube box that the
+    black-backdrop photos `dark` skip, at least half of them, none of the object's, and drop
+    none of its points."""
+    grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
+    origins = tile_cubes(grid, 32)
+    outside = cubes_outside_hull(views, grid, origins, 32)
+    assert np.array_equal(outside, cubes_outside_hull(backdrop_views(cams, dark), grid, origins, 32))
+    assert outside.sum() >= len(origins) // 2
+    assert not outside[np.unique(cube_of_point(grid, origins, obj))].any()
+    assert not views.on_backdrop(obj).any()
+
+
 def test_a_flat_world_colour_clears_what_a_dark_backdrop_does():
     """A render against Blender's world colour (one flat colour, a level of noise at most):
     the same cubes are skipped as on a black backdrop, none of the object's, and the views
     are counted as flat."""
     cams = ring_cameras()
-    grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
-    origins = tile_cubes(grid, 32)
     obj = sphere_points([0.3, -0.2, 0.1], 0.5)
     dark = photos_of(obj, cams)
     rng = np.random.default_rng(4)
@@ -112,11 +123,7 @@ def test_a_flat_world_colour_clears_what_a_dark_backdrop_does():
     assert backdrop_of(flat[0]).kind == "flat"
     views = backdrop_views(cams, flat)
     assert views is not None and views.flat == len(views.cameras) == len(cams)
-    outside = cubes_outside_hull(views, grid, origins, 32)
-    assert np.array_equal(outside, cubes_outside_hull(backdrop_views(cams, dark), grid, origins, 32))
-    assert outside.sum() >= len(origins) // 2
-    assert not outside[np.unique(cube_of_point(grid, origins, obj))].any()
-    assert not views.on_backdrop(obj).any()
+    assert_clears_what_the_dark_photos_do(views, cams, dark, obj)
 
 
 def test_a_flat_dark_world_keeps_a_shadow_darker_than_itself():
@@ -246,19 +253,13 @@ def test_a_transparent_backdrop_clears_what_a_dark_one_does_whatever_its_colour(
     """Alpha tells the backdrop exactly: on a bright, noisy background that the dark test
     cannot read, the same cubes are skipped as on a black one, and the object's are kept."""
     cams = ring_cameras()
-    grid = make_grid([-2, -2, -2, 2, 2, 2], 0.05)
-    origins = tile_cubes(grid, 32)
     obj = sphere_points([0.3, -0.2, 0.1], 0.5)
     dark = photos_of(obj, cams)
     rgba = with_alpha(dark)
     assert backdrop_views(cams, [p[..., :3] for p in rgba]) is None  # the colours alone tell nothing
     views = backdrop_views(cams, rgba)
     assert views is not None and views.from_alpha == len(views.cameras) == len(cams)
-    outside = cubes_outside_hull(views, grid, origins, 32)
-    assert np.array_equal(outside, cubes_outside_hull(backdrop_views(cams, dark), grid, origins, 32))
-    assert outside.sum() >= len(origins) // 2
-    assert not outside[np.unique(cube_of_point(grid, origins, obj))].any()
-    assert not views.on_backdrop(obj).any()
+    assert_clears_what_the_dark_photos_do(views, cams, dark, obj)
 
 
 def test_alpha_that_tells_nothing_leaves_the_colours_to_decide():
