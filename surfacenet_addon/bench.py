@@ -2,7 +2,7 @@
 
 Prints, for each device (the CPU, and CUDA when a GPU is present), in each precision the
 device runs natively (runtime.DeviceCapability; the others are skipped, and it says why):
-- the matmul peak (GFLOP/s, best over a few square sizes);
+- the matmul peak (GFLOP/s, best over a few square sizes and, on the CPU, over MKL and oneDNN);
 - SurfaceNet throughput in cube pairs per second at s = 32 and 64, a few batch sizes, for
   the plain model (autocast, as training runs it) and for the inference form
   (`inference.optimise`);
@@ -73,10 +73,25 @@ def _clock(kind: str):
     return time.process_time if kind == "cpu" else time.perf_counter
 
 
-def _matmul_case(dtype, n, device):
+#: The matmul libraries timed on the CPU; the peak is the best of them. MKL's sgemm runs its
+#: AVX2 code on AMD CPUs with AVX-512 (Zen 5: 93 GFLOP/s a core against oneDNN's 201), so an
+#: fp32 peak from torch.mm alone sat at half the machine's and rated the network at 220 %.
+CPU_MATMUL_LIBRARIES = ("mkl", "onednn")
+
+
+def _matmul_case(dtype, n, device, library="mkl"):
+    """One n×n×n matmul: torch.mm (MKL on the CPU, cuBLAS on CUDA) or oneDNN's inner product."""
     g = torch.Generator(device="cpu").manual_seed(0)
     a = torch.randn(n, n, generator=g).to(device=device, dtype=dtype)
     b = torch.randn(n, n, generator=g).to(device=device, dtype=dtype)
+    if library == "onednn":
+        from torch.utils import mkldnn
+
+        lin = torch.nn.Linear(n, n, bias=False).to(dtype)
+        with torch.no_grad():
+            lin.weight.copy_(b)
+        lin, a = mkldnn.to_mkldnn(lin), a.to_mkldnn()
+        return (lambda: lin(a)), 2.0 * n ** 3
     return (lambda: torch.mm(a, b)), 2.0 * n ** 3
 
 
@@ -160,10 +175,15 @@ def bench_device(args, device: torch.device) -> dict:
         sizes = [4096, 8192] if not args.quick else [4096]
     else:
         sizes = [2048] if args.quick else [1024, 2048]  # 4096 adds seconds, not peak (docs/BENCHMARKS.md)
+    libraries = CPU_MATMUL_LIBRARIES if device.type == "cpu" and torch.backends.mkldnn.is_available() else ("mkl",)
+    if device.type == "cuda":
+        libraries = ("cublas",)
     cases, flops = {}, {}
     for p in precisions:
         for n in sizes:
-            cases[("matmul", p, n)], flops[("matmul", p, n)] = _matmul_case(PRECISIONS[p], n, device)
+            for lib in libraries:
+                key = ("matmul", p, n, lib)
+                cases[key], flops[key] = _matmul_case(PRECISIONS[p], n, device, lib)
     model = SurfaceNet(SurfaceNetConfig()).eval()  # random weights: the speed does not depend on them
     plan = _plan(args, device, precisions)
     for v, p, s, b in plan:
@@ -190,9 +210,12 @@ def bench_device(args, device: torch.device) -> dict:
         "flops_per_cube_s64": network_flops(64),
     }
     for p in precisions:
-        rates = {n: flops[("matmul", p, n)] / best[("matmul", p, n)] / 1e9 for n in sizes}
+        rates = {(n, lib): flops[("matmul", p, n, lib)] / best[("matmul", p, n, lib)] / 1e9
+                 for n in sizes for lib in libraries}
         res[f"matmul_{p}_gflops"] = round(max(rates.values()), 1)
-        res[f"matmul_{p}_by_size"] = {str(n): round(r, 1) for n, r in rates.items()}
+        res[f"matmul_{p}_by_size"] = {str(n): round(max(r for (m, _), r in rates.items() if m == n), 1) for n in sizes}
+        res[f"matmul_{p}_by_library"] = {lib: round(max(r for (_, k), r in rates.items() if k == lib), 1)
+                                          for lib in libraries}
     rows = []
     for v, p, s, b in plan:
         t = best[(v, p, s, b)]
@@ -232,7 +255,8 @@ def _print_table(res: dict, prefix: str, out):
     for p in ("fp32", "bf16", "fp16"):
         if f"matmul_{p}_gflops" in res:
             sizes = ", ".join(f"{n}: {g:.0f}" for n, g in res[f"matmul_{p}_by_size"].items())
-            out.write(f"matmul peak {p}: {res[f'matmul_{p}_gflops']:8.0f} GFLOP/s   (by size {sizes})\n")
+            libs = ", ".join(f"{k}: {g:.0f}" for k, g in res[f"matmul_{p}_by_library"].items())
+            out.write(f"matmul peak {p}: {res[f'matmul_{p}_gflops']:8.0f} GFLOP/s   (by size {sizes}; by library {libs})\n")
     out.write(f"SurfaceNet FLOPs per cube pair: s=32 {res['flops_per_cube_s32'] / 1e9:.2f} G, "
               f"s=64 {res['flops_per_cube_s64'] / 1e9:.2f} G\n")
     out.write(f"{'variant':10s} {'prec':5s} {'s':>3s} {'batch':>5s} {'ms/cube':>9s} {'cubes/s':>8s} {'GFLOP/s':>8s} {'of peak':>8s}\n")

@@ -68,3 +68,8 @@ def test_only_native_precisions_are_timed_and_the_rest_is_said(capsys):
     assert "skipped fp16: " in out
     assert "matmul_fp16_gflops" not in res and res["matmul_fp32_gflops"] > 0
     assert [r["precision"] for r in res["results"]] == ["fp32"]
+    # The peak is the best of both CPU libraries: MKL's sgemm alone ran at half of oneDNN's on
+    # an AMD CPU with AVX-512, which rated the network above 100 % of "the peak".
+    libs = res["matmul_fp32_by_library"]
+    assert set(libs) == set(bench.CPU_MATMUL_LIBRARIES) and min(libs.values()) > 0
+    assert res["matmul_fp32_gflops"] == max(libs.values()) == max(res["matmul_fp32_by_size"].values())
