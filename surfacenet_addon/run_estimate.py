@@ -32,6 +32,9 @@ BASE_BYTES = 600 * 2**20
 #:   (an estimate: not measured on that machine).
 #: - ("cpu-amx", "fp32"): the AVX2 figure scaled by the two machines' fp32 matmul peaks
 #:   (about 330 against 134 GFLOP/s): an estimate.
+#: - ("cpu-avx512bf16", *): the default dino run on a 2-core AMD EPYC Zen 5 (AVX-512 with
+#:   AVX512-BF16, no AMX), quiet, 2 threads, 2026-12-24: 12.1 s of network for 709 pairs in bf16
+#:   (17 ms each), 19.3 s for 707 in fp32 (27 ms).
 #: - ("cpu-avx2", "bf16"): bf16 is emulated without AVX-512-BF16/AMX (NOTES: one conv3d
 #:   200× slower than fp32): an estimate, which says so.
 #: - ("cuda", *): the paper's 50 ms per 32³ cube and pair on a Titan X at full width, scaled
@@ -41,6 +44,8 @@ SECONDS_PER_CUBE_PAIR = {
     ("cpu-avx2", "bf16"): 10.0,
     ("cpu-amx", "bf16"): 0.007,
     ("cpu-amx", "fp32"): 0.02,
+    ("cpu-avx512bf16", "bf16"): 0.017,
+    ("cpu-avx512bf16", "fp32"): 0.027,
     ("cuda", "fp32"): 0.005,
     ("cuda", "bf16"): 0.0025,
     ("cuda", "fp16"): 0.0025,
@@ -48,8 +53,12 @@ SECONDS_PER_CUBE_PAIR = {
 
 
 def cpu_kind(cpuinfo: str = "/proc/cpuinfo") -> str:
-    """'cpu-amx' when the CPU runs bf16 natively (AMX-BF16 or AVX512-BF16), else 'cpu-avx2'."""
-    return "cpu-amx" if native_bf16(cpu_flags(cpuinfo)) else "cpu-avx2"
+    """The table's CPU type: 'cpu-amx' (AMX-BF16), 'cpu-avx512bf16' (bf16 by AVX512-BF16 alone,
+    2.4× slower a pair than AMX) or 'cpu-avx2' (no native bf16)."""
+    flags = cpu_flags(cpuinfo)
+    if not native_bf16(flags):
+        return "cpu-avx2"
+    return "cpu-amx" if "amx_bf16" in flags else "cpu-avx512bf16"
 
 
 def device_kind(device: str) -> str:
@@ -60,7 +69,7 @@ def device_kind(device: str) -> str:
 
 def default_precision(kind: str) -> str:
     """The precision 'auto' is expected to choose on a device type."""
-    return {"cpu-amx": "bf16", "cpu-avx2": "fp32"}.get(kind, "bf16")
+    return {"cpu-amx": "bf16", "cpu-avx512bf16": "bf16", "cpu-avx2": "fp32"}.get(kind, "bf16")
 
 
 def grid_and_cubes(bbox, voxel_size: float, cube_size: int = 32) -> tuple[tuple[int, int, int], int]:

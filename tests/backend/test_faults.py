@@ -245,6 +245,9 @@ def test_estimate_table_is_per_device_and_precision():
     # on the AMX machine (bf16), ×6.5 in the network alone; the shipped l5 of 24 halves both.
     assert avx2 == pytest.approx(100 * 5 * 0.045) and 4 < avx2 / amx < 8
     assert network_seconds(100, 5, "cpu-avx2", "fp32", cube_size=64) == pytest.approx(8 * avx2)
+    # AVX512-BF16 without AMX (Zen 5, the dino at 2 threads): bf16 between AMX and fp32 there.
+    zen5_bf16, zen5_fp32 = (network_seconds(100, 5, "cpu-avx512bf16", p) for p in ("bf16", "fp32"))
+    assert amx < zen5_bf16 < zen5_fp32 < avx2
     line = describe([0, 0, 0, 1, 1, 1], 0.01, 32, 5, 2, True, "cpu", "bf16", 10**6)
     assert "100×100×100 voxels" in line and "7 pairs per cube" in line
 

@@ -86,6 +86,10 @@ def test_the_flags_come_from_cpuinfo_and_the_estimate_reads_them_the_same_way(tm
     assert run_estimate.cpu_kind(str(info)) == "cpu-avx2"
     info.write_text("model name\t: AMX CPU\nflags\t\t: avx2 avx512f avx512_bf16 amx_bf16\n")
     assert run_estimate.cpu_kind(str(info)) == "cpu-amx" and cpu_features.kernels(cpu_features.cpu_flags(str(info))) == "AMX"
+    info.write_text("model name\t: AMD EPYC\nflags\t\t: avx2 avx512f avx512bw avx512vl avx512dq avx512_bf16\n")
+    assert run_estimate.cpu_kind(str(info)) == "cpu-avx512bf16"
+    assert cpu_features.kernels(cpu_features.cpu_flags(str(info))) == "AVX512-BF16"
+    assert run_estimate.default_precision("cpu-avx512bf16") == "bf16"
     assert cpu_features.cpu_flags(str(tmp_path / "absent")) == frozenset()  # no cpuinfo: nothing known, fp32
     # This machine: the estimate's kind and the runtime's choice agree.
-    assert (run_estimate.cpu_kind() == "cpu-amx") == ("bf16" in cpu_capability().native)
+    assert (run_estimate.cpu_kind() != "cpu-avx2") == ("bf16" in cpu_capability().native)
