@@ -23,6 +23,7 @@ import glob
 import json
 import os
 import shutil
+import signal
 import sys
 import time
 
@@ -70,6 +71,7 @@ def render_scene(seed: int, index: int, folder: str, photos: list[str], threads:
         scene.camera = cam
         scene.render.filepath = os.path.join(folder, f"view_{v:02d}.png")
         bpy.ops.render.render(write_still=True)
+        _stop_if_terminated()
     t_render = time.time() - t1
     t2 = time.time()
     K, R, t = (np.stack(a) for a in zip(*(rigs.camera_matrices(c, W, H) for c in cams)))
@@ -83,6 +85,22 @@ def render_scene(seed: int, index: int, folder: str, photos: list[str], threads:
     with open(os.path.join(folder, "meta.json"), "w") as f:
         json.dump(meta, f, indent=1)
     return meta
+
+
+_terminated = False
+
+
+def _on_sigterm(*_):
+    # SIGTERM's default would end the process before the unfinished scene's folder is removed,
+    # and a SystemExit raised here, inside Blender's render operator, exits at once as well: the
+    # render loop checks this flag after each view instead.
+    global _terminated
+    _terminated = True
+
+
+def _stop_if_terminated():
+    if _terminated:
+        raise SystemExit(128 + signal.SIGTERM)
 
 
 def generate(out: str, seed: int, start: int, count: int, threads: int = 2, log=print) -> list[int]:
@@ -102,6 +120,7 @@ def generate(out: str, seed: int, start: int, count: int, threads: int = 2, log=
     photos = None
     done = []
     for i in range(start, start + count):
+        _stop_if_terminated()  # a SIGTERM after a scene's last view: that scene finished, no next one
         final = os.path.join(out, scene_name(i))
         if os.path.exists(os.path.join(final, "meta.json")):
             continue
@@ -115,6 +134,9 @@ def generate(out: str, seed: int, start: int, count: int, threads: int = 2, log=
             shutil.rmtree(tmp, ignore_errors=True)
             log(f"{scene_name(i)}: FAILED ({type(e).__name__}: {e}); skipped")
             continue
+        except BaseException:  # Ctrl-C, or SIGTERM by way of main's handler: no half-rendered folder
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
         if os.path.exists(final):  # an unfinished folder of another layout: replace it
             shutil.rmtree(final)
         os.rename(tmp, final)
@@ -139,6 +161,7 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     if args.count < 0 or args.start < 0:
         ap.error("--start and --count must be ≥ 0")
+    signal.signal(signal.SIGTERM, _on_sigterm)
     t0 = time.time()
     done = generate(args.out, args.seed, args.start, args.count, args.threads,
                     log=lambda m: print(time.strftime("%H:%M:%S ") + m, flush=True))

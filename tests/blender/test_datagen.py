@@ -179,3 +179,28 @@ def test_generate_skips_finished_scenes(rendered, tmp_path):
         assert json.load(f)["seed"] == 0
     with pytest.raises(SystemExit, match="seed 0"):
         render_dataset.generate(out, seed=1, start=0, count=1, log=lambda m: None)
+
+
+def test_sigterm_leaves_no_half_rendered_scene(tmp_path):
+    """A long data-generation run stopped by SIGTERM mid-scene exits and removes the scene's
+    unfinished folder (before, the folder stayed until a later run reached that scene)."""
+    import glob
+    import subprocess
+    import sys
+    import time
+
+    out = str(tmp_path / "data")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    proc = subprocess.Popen([sys.executable, os.path.join(root, "datagen", "render_dataset.py"), "--out", out,
+                             "--seed", "0", "--start", "0", "--count", "1", "--threads", "1"],
+                            cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        while not glob.glob(os.path.join(out, ".scene_000000.tmp*", "view_00.png")):
+            assert proc.poll() is None and time.time() < deadline, "no view rendered"
+            time.sleep(0.05)
+        proc.terminate()
+        assert proc.wait(timeout=60) == 128 + 15
+    finally:
+        proc.kill()
+    assert sorted(os.listdir(out)) == ["dataset.json"]
