@@ -74,8 +74,8 @@ def _clock(kind: str):
 
 
 #: The matmul libraries timed on the CPU; the peak is the best of them. MKL's sgemm runs its
-#: AVX2 code on AMD CPUs with AVX-512 (Zen 5: 93 GFLOP/s a core against oneDNN's 201), so an
-#: fp32 peak from torch.mm alone sat at half the machine's and rated the network at 220 %.
+#: AVX2 code on AMD CPUs with AVX-512 (Zen 5: about 95 GFLOP/s a core against oneDNN's 200–214),
+#: so an fp32 peak from torch.mm alone sat at half the machine's and rated the network at 220 %.
 CPU_MATMUL_LIBRARIES = ("mkl", "onednn")
 
 
@@ -175,9 +175,10 @@ def bench_device(args, device: torch.device) -> dict:
         sizes = [4096, 8192] if not args.quick else [4096]
     else:
         sizes = [2048] if args.quick else [1024, 2048]  # 4096 adds seconds, not peak (docs/BENCHMARKS.md)
-    libraries = CPU_MATMUL_LIBRARIES if device.type == "cpu" and torch.backends.mkldnn.is_available() else ("mkl",)
     if device.type == "cuda":
         libraries = ("cublas",)
+    else:
+        libraries = CPU_MATMUL_LIBRARIES if torch.backends.mkldnn.is_available() else ("mkl",)
     cases, flops = {}, {}
     for p in precisions:
         for n in sizes:
