@@ -173,11 +173,9 @@ def bench_device(args, device: torch.device) -> dict:
         torch.backends.cuda.matmul.allow_tf32 = False
         torch.backends.cudnn.allow_tf32 = False
         sizes = [4096, 8192] if not args.quick else [4096]
-    else:
-        sizes = [2048] if args.quick else [1024, 2048]  # 4096 adds seconds, not peak (docs/BENCHMARKS.md)
-    if device.type == "cuda":
         libraries = ("cublas",)
     else:
+        sizes = [2048] if args.quick else [1024, 2048]  # 4096 adds seconds, not peak (docs/BENCHMARKS.md)
         libraries = CPU_MATMUL_LIBRARIES if torch.backends.mkldnn.is_available() else ("mkl",)
     cases, flops = {}, {}
     for p in precisions:

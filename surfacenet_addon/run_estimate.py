@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .network.cpu_features import cpu_flags, native_bf16
+from .network.cpu_features import cpu_flags, kernels
 
 #: Largest grid accepted: voxel indices and pixel indices are int32 in the result cache
 #: (volume.MAX_GRID_VOXELS, which the backend enforces).
@@ -55,10 +55,7 @@ SECONDS_PER_CUBE_PAIR = {
 def cpu_kind(cpuinfo: str = "/proc/cpuinfo") -> str:
     """The table's CPU type: 'cpu-amx' (AMX-BF16), 'cpu-avx512bf16' (bf16 by AVX512-BF16 alone,
     2.4× slower a pair than AMX) or 'cpu-avx2' (no native bf16)."""
-    flags = cpu_flags(cpuinfo)
-    if not native_bf16(flags):
-        return "cpu-avx2"
-    return "cpu-amx" if "amx_bf16" in flags else "cpu-avx512bf16"
+    return {"AMX": "cpu-amx", "AVX512-BF16": "cpu-avx512bf16"}.get(kernels(cpu_flags(cpuinfo)), "cpu-avx2")
 
 
 def device_kind(device: str) -> str:
