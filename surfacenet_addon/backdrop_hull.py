@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .geometry.camera import pixel_ids
 from .geometry.volume import VoxelGrid, cube_margin
 
 DARK_LEVEL = 60
@@ -163,12 +164,13 @@ class BackdropViews:
 
     def on_backdrop(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) world points → (N,) bool: some view shows the point on its backdrop."""
+        # Called for every batch of candidates: element-wise projection (pixel_ids), not a BLAS
+        # matmul per view, whose threads spin against the network's (3–10× slower here).
         out = np.zeros(len(points), bool)
         for cam, seen in zip(self.cameras, self.seen):
-            uv, depth = cam.project(points)
-            u, v = np.floor(uv[:, 0]), np.floor(uv[:, 1])
-            ok = (depth > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-            out[ok] |= ~seen[v[ok].astype(np.int64), u[ok].astype(np.int64)]
+            ids = pixel_ids(points, cam.K, cam.R, cam.t, cam.width, cam.height)
+            ok = ids >= 0
+            out[ok] |= ~seen.reshape(-1)[ids[ok]]
         return out
 
 

@@ -400,7 +400,8 @@ def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inpu
         for bi, results in _map_in_order(run_batch, mine, len(workers), cancel):
             b_idx = batches[bi]
             t_rays = time.perf_counter()  # the candidates' rays, core flags and the spool
-            for c, cand in zip(b_idx, results):
+            dropped = _on_backdrop(plan.backdrop, grid, origins[b_idx], results)
+            for c, cand, drop in zip(b_idx, results, dropped):
                 # A batch's cubes need not be consecutive (reused cubes lie between them): the
                 # reused rows before each cube go first, so the rows stay in cube order, which
                 # the extraction's cache-sized blocks rely on (ray_pooling._cube_blocks).
@@ -410,9 +411,9 @@ def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inpu
                     continue
                 local, probs, colors = cand
                 coords = (origins[c] + local).astype(np.int32)
-                if plan.backdrop is not None:  # floaters in a plain backdrop: never candidates
-                    keep = ~plan.backdrop.on_backdrop(grid.centers(coords))
-                    on_backdrop += int((~keep).sum())
+                if drop is not None:  # floaters in a plain backdrop: never candidates
+                    keep = ~drop
+                    on_backdrop += int(drop.sum())
                     if not keep.all():
                         local, probs, colors, coords = local[keep], probs[keep], colors[keep], coords[keep]
                     if not len(local):
@@ -443,6 +444,21 @@ def network_loop(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, inpu
         t0 = time.perf_counter()
         rows, spooled = spool.read(), spool.nbytes
     return LoopResult(rows=rows, spooled=spooled, cube_done=cube_done, on_backdrop=on_backdrop, t_cache=t0)
+
+
+def _on_backdrop(backdrop, grid, origins: np.ndarray, results: list) -> list:
+    """Per cube of a batch: (m,) bool, its candidates that some view shows on the backdrop
+    (None where the cube has none, or there is no backdrop test). One test for the whole
+    batch: the per-view work is the same, the calls are a batch's instead of a cube's."""
+    if backdrop is None:
+        return [None] * len(results)
+    local = [cand[0] for cand in results if cand is not None]
+    if not local:
+        return [None] * len(results)
+    coords = np.concatenate([o + cand[0] for o, cand in zip(origins, results) if cand is not None])
+    flags = np.split(backdrop.on_backdrop(grid.centers(coords)), np.cumsum([len(x) for x in local])[:-1])
+    it = iter(flags)
+    return [next(it) if cand is not None else None for cand in results]
 
 
 def assemble_cache(job: Job, plan: RunPlan, chosen: ChosenPairs, loop: LoopResult) -> ResultCache:
