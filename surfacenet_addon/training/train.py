@@ -386,6 +386,27 @@ def log(msg: str) -> None:
     print(time.strftime("%H:%M:%S ") + msg, flush=True)
 
 
+class StepClock:
+    """The training-hours clock (what lr_hours' cosine and the reports count): each step's wall
+    time, except that a step taking more than PAUSE_FACTOR times the median of the recent ones
+    counts as that much. A run stopped for a while (SIGSTOP, a suspended laptop, another job
+    holding the cores) would otherwise age its schedule by the pause without learning."""
+
+    PAUSE_FACTOR = 4.0
+    WINDOW = 64
+
+    def __init__(self):
+        self.recent: list[float] = []
+
+    def count(self, dt: float) -> float:
+        """A step's wall time → the seconds it adds to the clock."""
+        counted = dt
+        if len(self.recent) >= 8:
+            counted = min(dt, self.PAUSE_FACTOR * sorted(self.recent)[len(self.recent) // 2])
+        self.recent = (self.recent + [dt])[-self.WINDOW :]
+        return counted
+
+
 def fit(trainer: Trainer, steps: int, max_minutes: float | None = None, val=None, workers: int = 0) -> None:
     """Train until `steps` (total) or max_minutes of wall time; validate, checkpoint, log.
     workers > 0: make the batches in that many DataLoader processes (CPU only)."""
@@ -396,6 +417,7 @@ def fit(trainer: Trainer, steps: int, max_minutes: float | None = None, val=None
     window_t, window_n, window_loss, window_data = time.time(), 0, 0.0, 0.0
     render_s = window_render = 0.0
     stream = batches(trainer, workers)
+    clock = StepClock()
     while trainer.step < steps:
         if cfg.lr_hours > 0 and trainer.elapsed / 3600 >= cfg.lr_hours:
             break
@@ -409,8 +431,7 @@ def fit(trainer: Trainer, steps: int, max_minutes: float | None = None, val=None
                           trainer.elapsed / 3600, trainer.hard)
         trainer.step += 1
         trainer.samples += cfg.batch * trainer.world
-        dt = time.time() - t0
-        trainer.elapsed += dt
+        trainer.elapsed += clock.count(time.time() - t0)
         window_n += 1
         window_loss += loss
         window_data += t_data

@@ -314,3 +314,15 @@ def test_cosine_by_hours_can_start_where_a_resumed_run_stands():
     assert learning_rate(again, 9000, 6.55) == pytest.approx(3e-4 * (0.05 + 0.95 * 0.5))
     assert learning_rate(again, 9000, 6.6) == pytest.approx(1.5e-5)
     assert learning_rate(again, 9000, 7.0) == pytest.approx(1.5e-5)
+
+
+def test_the_training_clock_does_not_count_a_pause():
+    """A step that takes far longer than the recent ones (the run was stopped) adds only
+    PAUSE_FACTOR medians to the training hours; ordinary variation counts in full."""
+    from surfacenet_addon.training.train import StepClock
+
+    clock = StepClock()
+    assert sum(clock.count(dt) for dt in [0.5, 0.6, 0.4] * 4) == pytest.approx(6.0)
+    assert clock.count(0.9) == pytest.approx(0.9)  # slower, not paused
+    assert clock.count(300.0) == pytest.approx(StepClock.PAUSE_FACTOR * 0.5)
+    assert clock.count(0.5) == pytest.approx(0.5)  # and the pause does not move the median
