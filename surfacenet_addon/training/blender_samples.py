@@ -119,6 +119,11 @@ def surface_voxels(centers: torch.Tensor, vox: float, triangles: torch.Tensor) -
         return label.view(s, s, s)
     n = hi - lo + 1  # (T', 3)
     count = n.prod(1)
+    # Each triangle's plane, once: a centre farther than half a voxel from the plane is
+    # farther from the triangle, so only the pairs within that slab are measured exactly (a
+    # large triangle's box holds many centres and few near its plane).
+    normal = torch.cross(local[:, 1] - local[:, 0], local[:, 2] - local[:, 0], dim=1)
+    normal_len = normal.norm(dim=1)
     start = 0
     while start < len(local):
         # a chunk of triangles whose pairs fit PAIR_CHUNK (at least one triangle)
@@ -130,7 +135,11 @@ def surface_voxels(centers: torch.Tensor, vox: float, triangles: torch.Tensor) -
         k = torch.arange(int(cnt.sum())) - torch.repeat_interleave(first, cnt)  # index inside the box
         nt = n[tri]
         ijk = torch.stack([k // (nt[:, 1] * nt[:, 2]), (k // nt[:, 2]) % nt[:, 1], k % nt[:, 2]], 1) + lo[tri]
-        d = point_triangle_distance(ijk.to(local), local[tri, 0], local[tri, 1], local[tri, 2])
+        p = ijk.to(local)
+        slab = ((p - local[tri, 0]) * normal[tri]).sum(1).abs() < 0.5 * normal_len[tri]
+        slab |= normal_len[tri] <= 1e-30  # degenerate: no plane, measure the edges
+        tri, ijk, p = tri[slab], ijk[slab], p[slab]
+        d = point_triangle_distance(p, local[tri, 0], local[tri, 1], local[tri, 2])
         hit = ijk[d < 0.5]
         label[(hit[:, 0] * s + hit[:, 1]) * s + hit[:, 2]] = True
         start = stop

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -114,12 +115,17 @@ def pooled_depth(depth: torch.Tensor) -> torch.Tensor:
     return torch.where(dp < 0, torch.full_like(dp, 1e6), dp)
 
 
-def visibility(rs: RenderedScene, pts: torch.Tensor, tol: torch.Tensor | float) -> torch.Tensor:
+def visibility(rs: RenderedScene, pts: torch.Tensor, tol: torch.Tensor | float,
+               views: torch.Tensor | None = None) -> torch.Tensor:
     """pts: (N, 3) float64 world points; tol: scalar or (N,) depth tolerance →
-    (V, N) bool: the point is visible (not occluded) in each view."""
+    (V, N) bool: the point is visible (not occluded) in each view (views: (U,) long, only
+    those, → (U, N))."""
     rig = rs.rig
     dev = pts.device
     R, t, K = rig.R.to(dev), rig.t.to(dev), rig.K.to(dev)
+    dm = rs.depth_pooled
+    if views is not None:
+        R, t, K, dm = R[views], t[views], K[views], dm[views.to(dm.device)]
     x = torch.einsum("vij,nj->vni", R, pts) + t[:, None]
     z = x[..., 2]
     uv = torch.einsum("vij,vnj->vni", K, x)[..., :2] / z.clamp_min(1e-9)[..., None]
@@ -127,8 +133,7 @@ def visibility(rs: RenderedScene, pts: torch.Tensor, tol: torch.Tensor | float) 
     inside = (z > 1e-6) & (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
     ju = uv[..., 0].clamp(0, W - 1).long()
     iv = uv[..., 1].clamp(0, H - 1).long()
-    V = len(rig)
-    dm = rs.depth_pooled.to(dev).double().view(V, -1)
+    dm = dm.to(dev).double().view(len(R), -1)
     dpix = torch.gather(dm, 1, iv * W + ju)
     return inside & (z <= dpix + tol)
 
@@ -222,8 +227,10 @@ def sample_cube(rs: RenderedScene, cfg: SampleConfig, gen: torch.Generator, trie
             continue
         pts = centers.reshape(-1, 3)
         label = rs.surface_label(centers, vox)
-        vis = visibility(rs, pts, cfg.vis_tol * vox)  # (V, N)
-        pair_seen = (vis[pairs[:, 0]] & vis[pairs[:, 1]]).any(0)
+        used = torch.unique(pairs)  # the pairs' views only: a cube has 32³ voxels, a rig 20-40 views
+        vis = visibility(rs, pts, cfg.vis_tol * vox, used)  # (U, N)
+        slot = torch.searchsorted(used, pairs)
+        pair_seen = (vis[slot[:, 0]] & vis[slot[:, 1]]).any(0)
         mask = ~label | pair_seen
         return Cube(centers, vox, label.view(s, s, s), mask.view(s, s, s), pairs)
     return None
@@ -231,14 +238,33 @@ def sample_cube(rs: RenderedScene, cfg: SampleConfig, gen: torch.Generator, trie
 
 def augmented_views(rs: RenderedScene, cfg: SampleConfig, gen: torch.Generator, device="cpu") -> ViewStack:
     """A ViewStack of the scene's renders after a random per-view illumination change."""
-    imgs = rs.renders.images.float() / 255.0  # (V, H, W, 3)
-    V = imgs.shape[0]
+    raw = rs.renders.images  # (V, H, W, 3) uint8
+    V = raw.shape[0]
     a = cfg.illum
     gain = (1 + a * (torch.rand(V, 1, 1, 1, generator=gen) * 2 - 1)) * (1 + 0.5 * a * (torch.rand(V, 1, 1, 3, generator=gen) * 2 - 1))
     gamma = torch.exp(a * (torch.rand(V, 1, 1, 1, generator=gen) * 2 - 1))
-    imgs = (imgs.clamp(0, 1) ** gamma.to(imgs) * gain.to(imgs)).clamp(0, 1)
-    imgs = (imgs * 255 + 0.5).to(torch.uint8)
+    # The change maps each channel's 256 levels: a (V, 256, 3) table, looked up per pixel,
+    # instead of the arithmetic on every pixel of every view.
+    levels = (torch.arange(256, dtype=torch.float32) / 255.0).view(1, 256, 1)
+    lut = ((levels ** gamma.view(V, 1, 1) * gain.view(V, 1, 3)).clamp(0, 1) * 255 + 0.5).to(torch.uint8)
+    imgs = apply_levels(raw, lut)
     return ViewStack(list(imgs.to(device)), rs.rig.K, rs.rig.R, rs.rig.t, device=device)
+
+
+def apply_levels(images: torch.Tensor, lut: torch.Tensor) -> torch.Tensor:
+    """images (V, H, W, 3) uint8, lut (V, 256, 3) uint8 → each pixel's channel c of view v
+    replaced by lut[v, level, c] (OpenCV's table lookup on the CPU, a gather elsewhere)."""
+    if images.device.type == "cpu":
+        import cv2
+
+        out = np.empty(tuple(images.shape), np.uint8)
+        for v, (im, table) in enumerate(zip(images.numpy(), lut.numpy())):
+            out[v] = cv2.LUT(im, table[None])
+        return torch.from_numpy(out)
+    V = images.shape[0]
+    dev = images.device
+    index = images.long() * 3 + torch.arange(3, device=dev) + (torch.arange(V, device=dev) * 768).view(V, 1, 1, 1)
+    return lut.to(dev).view(-1)[index]
 
 
 def cube_inputs(views: ViewStack, cubes: list[Cube], cfg: SampleConfig, gen: torch.Generator | None) -> torch.Tensor:

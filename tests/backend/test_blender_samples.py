@@ -175,6 +175,32 @@ def test_cube_inputs_from_blender_scene(dataset):
     assert x.shape == (len(cubes), 2, 6, 16, 16, 16) and torch.isfinite(x).all() and x.abs().sum() > 0
 
 
+def test_the_illumination_change_is_the_per_pixel_formula(dataset):
+    """augmented_views looks each level up in a table: the same bytes as the gain-and-gamma
+    arithmetic on every pixel, from the same draws of the generator."""
+    root, _ = dataset
+    rs = load_scene(os.path.join(root, "scene_000001"))
+    cfg = S.SampleConfig(s=16, n_pairs=2)
+    views = S.augmented_views(rs, cfg, torch.Generator().manual_seed(5))
+    gen, a, V = torch.Generator().manual_seed(5), cfg.illum, N_VIEWS
+    gain = (1 + a * (torch.rand(V, 1, 1, 1, generator=gen) * 2 - 1)) * (1 + 0.5 * a * (torch.rand(V, 1, 1, 3, generator=gen) * 2 - 1))
+    gamma = torch.exp(a * (torch.rand(V, 1, 1, 1, generator=gen) * 2 - 1))
+    want = (((rs.renders.images.float() / 255) ** gamma * gain).clamp(0, 1) * 255 + 0.5).to(torch.uint8)
+    got = torch.stack([(im[0].permute(1, 2, 0) * 255).round().to(torch.uint8) for im in views.images])
+    assert torch.equal(got, want)
+    assert not torch.equal(got, rs.renders.images)  # the change did something
+
+
+def test_visibility_of_some_views_is_those_rows(dataset):
+    root, _ = dataset
+    rs = load_scene(os.path.join(root, "scene_000000"))
+    pts = torch.rand(500, 3, generator=torch.Generator().manual_seed(2), dtype=torch.float64) * 2 - 1
+    full = S.visibility(rs, pts, 0.01)
+    some = torch.tensor([0, 3, 4])
+    assert torch.equal(S.visibility(rs, pts, 0.01, some), full[some])
+    assert 0 < int(full[some].sum()) < full[some].numel()  # some seen, some hidden or outside
+
+
 def test_training_pool_mixes_blender_cubes(dataset):
     from surfacenet_addon.training.train import ScenePool, batch_generator
 
