@@ -165,7 +165,8 @@ class BackdropViews:
     def on_backdrop(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) world points → (N,) bool: some view shows the point on its backdrop."""
         # Called for every batch of candidates: element-wise projection (pixel_ids), not a BLAS
-        # matmul per view, whose threads spin against the network's (3–10× slower here).
+        # matmul per view, whose threads spin against the network's (the dino's rays stage,
+        # which this dominates: 2.3 → 1.3 s at two threads).
         out = np.zeros(len(points), bool)
         for cam, seen in zip(self.cameras, self.seen):
             ids = pixel_ids(points, cam.K, cam.R, cam.t, cam.width, cam.height)

@@ -227,7 +227,7 @@ def sample_cube(rs: RenderedScene, cfg: SampleConfig, gen: torch.Generator, trie
             continue
         pts = centers.reshape(-1, 3)
         label = rs.surface_label(centers, vox)
-        used = torch.unique(pairs)  # the pairs' views only: a cube has 32³ voxels, a rig 20-40 views
+        used = torch.unique(pairs)  # the pairs' views only, of all the rig's, for 32³ voxels
         vis = visibility(rs, pts, cfg.vis_tol * vox, used)  # (U, N)
         slot = torch.searchsorted(used, pairs)
         pair_seen = (vis[slot[:, 0]] & vis[slot[:, 1]]).any(0)
@@ -251,10 +251,11 @@ def augmented_views(rs: RenderedScene, cfg: SampleConfig, gen: torch.Generator, 
     return ViewStack(list(imgs.to(device)), rs.rig.K, rs.rig.R, rs.rig.t, device=device)
 
 
-def apply_levels(images: torch.Tensor, lut: torch.Tensor) -> torch.Tensor:
+def apply_levels(images: torch.Tensor, lut: torch.Tensor, opencv: bool | None = None) -> torch.Tensor:
     """images (V, H, W, 3) uint8, lut (V, 256, 3) uint8 → each pixel's channel c of view v
-    replaced by lut[v, level, c] (OpenCV's table lookup on the CPU, a gather elsewhere)."""
-    if images.device.type == "cpu":
+    replaced by lut[v, level, c]: OpenCV's table lookup (opencv None: on the CPU), else a
+    gather on the images' device."""
+    if opencv if opencv is not None else images.device.type == "cpu":
         import cv2
 
         out = np.empty(tuple(images.shape), np.uint8)

@@ -191,6 +191,17 @@ def test_the_illumination_change_is_the_per_pixel_formula(dataset):
     assert not torch.equal(got, rs.renders.images)  # the change did something
 
 
+@pytest.mark.parametrize("opencv", [True, False])
+def test_level_tables_apply_per_view_and_channel(opencv):
+    """Both ways of applying the tables (OpenCV on the CPU, the gather a GPU uses) give
+    lut[v, level, c] for every pixel."""
+    gen = torch.Generator().manual_seed(1)
+    imgs = torch.randint(0, 256, (5, 9, 13, 3), generator=gen, dtype=torch.uint8)
+    lut = torch.randint(0, 256, (5, 256, 3), generator=gen, dtype=torch.uint8)
+    want = torch.stack([torch.stack([lut[v, imgs[v, ..., c].long(), c] for c in range(3)], -1) for v in range(5)])
+    assert torch.equal(S.apply_levels(imgs, lut, opencv=opencv), want)
+
+
 def test_visibility_of_some_views_is_those_rows(dataset):
     root, _ = dataset
     rs = load_scene(os.path.join(root, "scene_000000"))
