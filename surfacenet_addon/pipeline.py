@@ -450,15 +450,12 @@ def _on_backdrop(backdrop, grid, origins: np.ndarray, results: list) -> list:
     """Per cube of a batch: (m,) bool, its candidates that some view shows on the backdrop
     (None where the cube has none, or there is no backdrop test). One test for the whole
     batch: the per-view work is the same, the calls are a batch's instead of a cube's."""
-    if backdrop is None:
+    present = [o + cand[0] for o, cand in zip(origins, results) if cand is not None]
+    if backdrop is None or not present:
         return [None] * len(results)
-    local = [cand[0] for cand in results if cand is not None]
-    if not local:
-        return [None] * len(results)
-    coords = np.concatenate([o + cand[0] for o, cand in zip(origins, results) if cand is not None])
-    flags = np.split(backdrop.on_backdrop(grid.centers(coords)), np.cumsum([len(x) for x in local])[:-1])
-    it = iter(flags)
-    return [next(it) if cand is not None else None for cand in results]
+    flags = backdrop.on_backdrop(grid.centers(np.concatenate(present)))
+    parts = iter(np.split(flags, np.cumsum([len(x) for x in present])[:-1]))
+    return [next(parts) if cand is not None else None for cand in results]
 
 
 def assemble_cache(job: Job, plan: RunPlan, chosen: ChosenPairs, loop: LoopResult) -> ResultCache:

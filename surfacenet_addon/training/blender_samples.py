@@ -124,6 +124,7 @@ def surface_voxels(centers: torch.Tensor, vox: float, triangles: torch.Tensor) -
     # large triangle's box holds many centres and few near its plane).
     normal = torch.cross(local[:, 1] - local[:, 0], local[:, 2] - local[:, 0], dim=1)
     normal_len = normal.norm(dim=1)
+    reach = torch.where(normal_len > 1e-30, 0.5 * normal_len, torch.inf)  # degenerate: no plane, keep all
     start = 0
     while start < len(local):
         # a chunk of triangles whose pairs fit PAIR_CHUNK (at least one triangle)
@@ -136,10 +137,9 @@ def surface_voxels(centers: torch.Tensor, vox: float, triangles: torch.Tensor) -
         nt = n[tri]
         ijk = torch.stack([k // (nt[:, 1] * nt[:, 2]), (k // nt[:, 2]) % nt[:, 1], k % nt[:, 2]], 1) + lo[tri]
         p = ijk.to(local)
-        slab = ((p - local[tri, 0]) * normal[tri]).sum(1).abs() < 0.5 * normal_len[tri]
-        slab |= normal_len[tri] <= 1e-30  # degenerate: no plane, measure the edges
-        tri, ijk, p = tri[slab], ijk[slab], p[slab]
-        d = point_triangle_distance(p, local[tri, 0], local[tri, 1], local[tri, 2])
+        slab = ((p - local[tri, 0]) * normal[tri]).sum(1).abs() < reach[tri]
+        tri, ijk = tri[slab], ijk[slab]
+        d = point_triangle_distance(p[slab], local[tri, 0], local[tri, 1], local[tri, 2])
         hit = ijk[d < 0.5]
         label[(hit[:, 0] * s + hit[:, 1]) * s + hit[:, 2]] = True
         start = stop

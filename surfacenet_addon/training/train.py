@@ -14,9 +14,11 @@ exactly the batches an uninterrupted run would have seen.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import math
 import os
+import statistics
 import sys
 import time
 
@@ -396,14 +398,12 @@ class StepClock:
     WINDOW = 64
 
     def __init__(self):
-        self.recent: list[float] = []
+        self.recent: collections.deque[float] = collections.deque(maxlen=self.WINDOW)
 
     def count(self, dt: float) -> float:
         """A step's wall time → the seconds it adds to the clock."""
-        counted = dt
-        if len(self.recent) >= 8:
-            counted = min(dt, self.PAUSE_FACTOR * sorted(self.recent)[len(self.recent) // 2])
-        self.recent = (self.recent + [dt])[-self.WINDOW :]
+        counted = min(dt, self.PAUSE_FACTOR * statistics.median(self.recent)) if len(self.recent) >= 8 else dt
+        self.recent.append(dt)
         return counted
 
 
