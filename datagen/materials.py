@@ -21,9 +21,33 @@ PHOTOS = ("grass.png", "gravel.png", "astronaut.png", "motorcycle_left.png", "ih
           "hubble_deep_field.jpg", "camera.png", "coins.png", "moon.png", "page.png", "text.png",
           "color.png", "cell.png")
 
-KINDS = ("procedural", "photo", "low_texture", "glossy", "dark")
-#: How often each kind is drawn.
-KIND_P = (0.38, 0.32, 0.1, 0.12, 0.08)
+KINDS = ("procedural", "photo", "low_texture", "glossy", "dark", "smooth")
+#: How often each kind is drawn by default. `smooth` (glazed or painted: nearly one colour and
+#: shiny) came later at 0, which leaves the draws of the datasets made before it unchanged;
+#: a dataset asks for it with a mix of its own (material_mix).
+KIND_P = (0.38, 0.32, 0.1, 0.12, 0.08, 0.0)
+
+
+def material_mix(text: str) -> tuple[float, ...]:
+    """A mix of material kinds from "kind=weight,…" (kinds left out get 0) → probabilities in
+    KINDS order, summing to 1. Raises ValueError naming what is wrong."""
+    weights = dict.fromkeys(KINDS, 0.0)
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        kind, sep, value = part.partition("=")
+        kind = kind.strip()
+        if not sep or kind not in weights:
+            raise ValueError(f"material mix {text!r}: expected kind=weight with kind one of {', '.join(KINDS)}, not {part!r}")
+        try:
+            w = float(value)
+        except ValueError:
+            raise ValueError(f"material mix {text!r}: the weight of {kind} is not a number ({value.strip()!r})") from None
+        if not w >= 0:
+            raise ValueError(f"material mix {text!r}: the weight of {kind} must be ≥ 0")
+        weights[kind] = w
+    total = sum(weights.values())
+    if total <= 0:
+        raise ValueError(f"material mix {text!r}: no kind has a positive weight")
+    return tuple(w / total for w in weights.values())
 
 
 def photo_dir() -> str:
@@ -150,10 +174,12 @@ def _photo_color(nt, rng, vec, photos: list[str]):
     return tint.outputs["Vector"], tex.outputs["Color"]
 
 
-def random_material(rng, name: str, photos: list[str], size: float = 1.0, kind: str | None = None):
-    """A new material of a random kind (or `kind`); size: the object's extent (world units),
-    so texture scales are drawn relative to it. → (material, kind)."""
-    kind = kind or KINDS[int(rng.choice(len(KINDS), p=KIND_P))]
+def random_material(rng, name: str, photos: list[str], size: float = 1.0, kind: str | None = None,
+                    p: tuple[float, ...] = KIND_P):
+    """A new material of a random kind (drawn with probabilities p in KINDS order, or `kind`);
+    size: the object's extent (world units), so texture scales are drawn relative to it.
+    → (material, kind)."""
+    kind = kind or KINDS[int(rng.choice(len(KINDS), p=p))]
     mat, nt, bsdf = _new_material(name)
     bsdf.inputs["Roughness"].default_value = float(rng.uniform(0.4, 1.0))
     bsdf.inputs["Metallic"].default_value = 0.0
@@ -167,6 +193,12 @@ def random_material(rng, name: str, photos: list[str], size: float = 1.0, kind: 
         # nearly uniform: a faint, large-scale noise between two close colours
         fac = _procedural_factor(nt, rng, vec)
         nt.links.new(_ramp(nt, rng, fac, 2, spread=float(rng.uniform(0.02, 0.12))), bsdf.inputs["Base Color"])
+    elif kind == "smooth":
+        # glazed or painted: fainter still, and shiny, so the shading and highlights are most of
+        # what the views see; the highlights move with the view
+        fac = _procedural_factor(nt, rng, vec)
+        nt.links.new(_ramp(nt, rng, fac, 2, spread=float(rng.uniform(0.0, 0.06))), bsdf.inputs["Base Color"])
+        bsdf.inputs["Roughness"].default_value = float(rng.uniform(0.05, 0.45))
     else:
         fac = _procedural_factor(nt, rng, vec)
         dark = kind == "dark"

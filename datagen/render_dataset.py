@@ -49,7 +49,7 @@ def _empty_file() -> None:
 
 
 def render_scene(seed: int, index: int, folder: str, photos: list[str], threads: int = 2,
-                 family: str | None = None, builder=None) -> dict:
+                 family: str | None = None, builder=None, material_p=materials.KIND_P) -> dict:
     """Build scene (seed, index) in an empty file, render its views into folder and write
     scene.npz and meta.json there. builder(scene) → meta replaces the random families
     (tests use it for hand-made scenes). → meta."""
@@ -57,7 +57,7 @@ def render_scene(seed: int, index: int, folder: str, photos: list[str], threads:
     _empty_file()
     scene = bpy.context.scene
     if builder is None:
-        meta = scene_families.build_scene(seed, index, scene, photos, family)
+        meta = scene_families.build_scene(seed, index, scene, photos, family, material_p)
     else:
         meta = builder(scene)
     W, H = meta["width"], meta["height"]
@@ -103,9 +103,15 @@ def _stop_if_terminated():
         raise SystemExit(128 + signal.SIGTERM)
 
 
-def generate(out: str, seed: int, start: int, count: int, threads: int = 2, log=print) -> list[int]:
-    """Render scenes start … start + count − 1 of seed into out, skipping finished ones.
+def generate(out: str, seed: int, start: int, count: int, threads: int = 2, log=print,
+             material_mix: str | None = None) -> list[int]:
+    """Render scenes start … start + count − 1 of seed into out, skipping finished ones;
+    material_mix: "kind=weight,…" (materials.material_mix) instead of the default mix, kept in
+    the folder's dataset.json (scene i is a function of the seed, the mix and i).
     → the indices rendered now."""
+    material_p = materials.KIND_P if material_mix is None else materials.material_mix(material_mix)
+    # Folders made with the default mix carry no "materials" entry.
+    mix = None if material_mix is None else {k: round(p, 4) for k, p in zip(materials.KINDS, material_p) if p > 0}
     os.makedirs(out, exist_ok=True)
     info = os.path.join(out, "dataset.json")
     if os.path.exists(info):
@@ -113,9 +119,15 @@ def generate(out: str, seed: int, start: int, count: int, threads: int = 2, log=
             have = json.load(f)
         if have.get("seed") != seed:
             raise SystemExit(f"{out} holds scenes of seed {have.get('seed')}, not {seed}: use another --out")
+        if have.get("materials") != mix:
+            raise SystemExit(f"{out} holds scenes of the material mix {have.get('materials') or 'default'}, "
+                             f"not {mix or 'default'}: use another --out")
     else:
+        entry = {"format": FORMAT, "seed": seed, "generator": "datagen/render_dataset.py"}
+        if mix is not None:
+            entry["materials"] = mix
         with open(info + ".tmp", "w") as f:
-            json.dump({"format": FORMAT, "seed": seed, "generator": "datagen/render_dataset.py"}, f)
+            json.dump(entry, f)
         os.replace(info + ".tmp", info)
     photos = None
     done = []
@@ -129,7 +141,7 @@ def generate(out: str, seed: int, start: int, count: int, threads: int = 2, log=
         for stale in glob.glob(os.path.join(out, f".{scene_name(i)}.tmp*")):  # left by a run that was killed
             shutil.rmtree(stale, ignore_errors=True)
         try:
-            meta = render_scene(seed, i, tmp, photos, threads)
+            meta = render_scene(seed, i, tmp, photos, threads, material_p=material_p)
         except Exception as e:  # one bad scene (say, a boolean gone wrong) must not end a long run
             shutil.rmtree(tmp, ignore_errors=True)
             log(f"{scene_name(i)}: FAILED ({type(e).__name__}: {e}); skipped")
@@ -158,13 +170,22 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--start", type=int, default=0, help="first scene index")
     ap.add_argument("--count", type=int, default=1, help="number of scenes")
     ap.add_argument("--threads", type=int, default=2, help="Cycles threads")
+    ap.add_argument("--materials", default=None, metavar="MIX",
+                    help="material kinds' weights, e.g. procedural=0.3,photo=0.25,smooth=0.2 "
+                         f"(kinds: {', '.join(materials.KINDS)}; default "
+                         + ",".join(f"{k}={p}" for k, p in zip(materials.KINDS, materials.KIND_P) if p > 0) + ")")
     args = ap.parse_args(argv)
     if args.count < 0 or args.start < 0:
         ap.error("--start and --count must be ≥ 0")
+    if args.materials is not None:
+        try:
+            materials.material_mix(args.materials)
+        except ValueError as e:
+            ap.error(str(e))
     signal.signal(signal.SIGTERM, _on_sigterm)
     t0 = time.time()
     done = generate(args.out, args.seed, args.start, args.count, args.threads,
-                    log=lambda m: print(time.strftime("%H:%M:%S ") + m, flush=True))
+                    log=lambda m: print(time.strftime("%H:%M:%S ") + m, flush=True), material_mix=args.materials)
     dt = time.time() - t0
     if done:
         print(f"{len(done)} scenes in {dt:.0f} s: {3600 * len(done) / dt:.0f} scenes/hour", flush=True)

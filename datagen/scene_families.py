@@ -10,7 +10,7 @@
 - clutter: an object hidden behind rods and boxes that occlude it from many views.
 
 Materials come from datagen/materials.py (procedural, photographs, low-texture, glossy,
-dark), the lights are a sun, area lights and the world's colour, the background flat or
+dark, smooth; the mix is the dataset's), the lights are a sun, area lights and the world's colour, the background flat or
 busy. Scene `index` of `seed` is a pure function of (seed, index): every random draw comes
 from one numpy generator seeded by both. These families are for training only; the
 validation suite (benchmarks/) has scene families of its own.
@@ -45,8 +45,8 @@ def scene_rng(seed: int, index: int) -> np.random.Generator:
 class _Builder:
     """Collects the scene's objects and gives each a material."""
 
-    def __init__(self, rng, scene, photos):
-        self.rng, self.scene, self.photos = rng, scene, photos
+    def __init__(self, rng, scene, photos, material_p=materials.KIND_P):
+        self.rng, self.scene, self.photos, self.material_p = rng, scene, photos, material_p
         self.kinds: list[str] = []
         self.n = 0
 
@@ -55,7 +55,7 @@ class _Builder:
         return f"{base}{self.n:02d}"
 
     def material(self, obj, size: float, kind: str | None = None) -> None:
-        mat, k = materials.random_material(self.rng, obj.name + "_mat", self.photos, size, kind)
+        mat, k = materials.random_material(self.rng, obj.name + "_mat", self.photos, size, kind, self.material_p)
         obj.data.materials.append(mat)
         self.kinds.append(k)
 
@@ -219,14 +219,16 @@ _FAMILY_BUILDERS = {"object": _family_object, "tabletop": _family_tabletop, "fac
                     "clutter": _family_clutter}
 
 
-def build_scene(seed: int, index: int, scene, photos: list[str], family: str | None = None) -> dict:
-    """Fill the (empty) bpy scene with scene `index` of `seed`: objects, materials, lights,
-    world and cameras (not rendered). → meta: family, rig, image size, samples, cameras, …"""
+def build_scene(seed: int, index: int, scene, photos: list[str], family: str | None = None,
+                material_p: tuple[float, ...] = materials.KIND_P) -> dict:
+    """Fill the (empty) bpy scene with scene `index` of `seed`: objects, materials (their kinds
+    drawn with probabilities material_p, materials.KINDS' order), lights, world and cameras
+    (not rendered). → meta: family, rig, image size, samples, cameras, …"""
     rng = scene_rng(seed, index)
     fam = family or FAMILIES[int(rng.choice(len(FAMILIES), p=FAMILY_P))]
     if fam not in _FAMILY_BUILDERS:
         raise ValueError(f"unknown scene family {fam!r}; expected one of {FAMILIES}")
-    b = _Builder(rng, scene, photos)
+    b = _Builder(rng, scene, photos, material_p)
     objs, has_ground, front = _FAMILY_BUILDERS[fam](b)
     light = _lights(rng, scene)
     world = materials.world_background(rng, scene, busy=bool(rng.random() < 0.5), photos=photos)

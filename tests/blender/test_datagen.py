@@ -204,3 +204,43 @@ def test_sigterm_leaves_no_half_rendered_scene(tmp_path):
     finally:
         proc.kill()
     assert sorted(os.listdir(out)) == ["dataset.json"]
+
+
+def test_material_mix_is_parsed_checked_and_kept_with_its_folder(tmp_path):
+    """A dataset's own mix of material kinds (--materials): normalised weights in KINDS order,
+    a clear error for a wrong entry, kept in dataset.json so that one folder never holds two mixes."""
+    from datagen import materials
+
+    p = dict(zip(materials.KINDS, materials.material_mix("photo=1, smooth=3")))
+    assert p["photo"] == 0.25 and p["smooth"] == 0.75 and sum(p.values()) == 1.0
+    for bad, words in (("shiny=1", "kind one of"), ("photo", "kind one of"), ("photo=x", "not a number"),
+                       ("photo=-1", "≥ 0"), ("photo=0", "no kind")):
+        with pytest.raises(ValueError, match=words):
+            materials.material_mix(bad)
+    out = str(tmp_path / "data")
+    assert render_dataset.generate(out, seed=3, start=0, count=0, log=lambda m: None, material_mix="smooth=1,photo=1") == []
+    with open(os.path.join(out, "dataset.json")) as f:
+        assert json.load(f)["materials"] == {"photo": 0.5, "smooth": 0.5}
+    for other in ("smooth=1", None):
+        with pytest.raises(SystemExit, match="material mix"):
+            render_dataset.generate(out, seed=3, start=0, count=0, log=lambda m: None, material_mix=other)
+
+
+def test_smooth_materials_are_drawn_only_when_a_mix_asks_for_them(photo):
+    """The default mix never draws `smooth` (so the datasets made before it keep their scenes);
+    a mix of smooth only gives shiny, nearly uniform objects (grounds draw their own kinds)."""
+    from datagen import materials
+
+    def kinds(material_p, index):
+        bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+        meta = scene_families.build_scene(4, index, bpy.context.scene, [photo], "object", material_p)
+        return meta["materials"]
+
+    assert all("smooth" not in kinds(materials.KIND_P, i) for i in range(6))
+    only = materials.material_mix("smooth=1")
+    got = kinds(only, 0)
+    assert "smooth" in got and not set(got) & {"glossy", "dark"}
+    objects = [m for m in bpy.data.materials if m.name.endswith("_mat") and not m.name.startswith("ground")]
+    assert len(objects) == got.count("smooth")
+    for m in objects:
+        assert next(n for n in m.node_tree.nodes if n.type == "BSDF_PRINCIPLED").inputs["Roughness"].default_value <= 0.45
