@@ -10,9 +10,9 @@
 - clutter: an object hidden behind rods and boxes that occlude it from many views.
 
 Materials come from datagen/materials.py (procedural, photographs, low-texture, glossy,
-dark, smooth; the mix is the dataset's), the lights are a sun, area lights and the world's colour, the background flat or
-busy. Scene `index` of `seed` is a pure function of (seed, index): every random draw comes
-from one numpy generator seeded by both. These families are for training only; the
+dark, smooth; the dataset's mix of them), the lights are a sun, area lights and the world's
+colour, the background flat or busy. Scene `index` of `seed` is a pure function of (seed,
+mix, index): every random draw comes from one numpy generator seeded by seed and index. These families are for training only; the
 validation suite (benchmarks/) has scene families of its own.
 """
 from __future__ import annotations
