@@ -189,16 +189,15 @@ def random_material(rng, name: str, photos: list[str], size: float = 1.0, kind: 
         nt.links.new(col, bsdf.inputs["Base Color"])
         if rng.random() < 0.4:
             _bump(nt, bsdf, raw, float(rng.uniform(0.05, 0.3)))
-    elif kind == "low_texture":
-        # nearly uniform: a faint, large-scale noise between two close colours
+    elif kind in ("low_texture", "smooth"):
+        # nearly uniform: a faint noise between two close colours; smooth (glazed, painted) is
+        # fainter still and shiny, so shading and highlights that move with the view are most
+        # of what the views see
         fac = _procedural_factor(nt, rng, vec)
-        nt.links.new(_ramp(nt, rng, fac, 2, spread=float(rng.uniform(0.02, 0.12))), bsdf.inputs["Base Color"])
-    elif kind == "smooth":
-        # glazed or painted: fainter still, and shiny, so the shading and highlights are most of
-        # what the views see; the highlights move with the view
-        fac = _procedural_factor(nt, rng, vec)
-        nt.links.new(_ramp(nt, rng, fac, 2, spread=float(rng.uniform(0.0, 0.06))), bsdf.inputs["Base Color"])
-        bsdf.inputs["Roughness"].default_value = float(rng.uniform(0.05, 0.45))
+        spread = float(rng.uniform(0.02, 0.12) if kind == "low_texture" else rng.uniform(0.0, 0.06))
+        nt.links.new(_ramp(nt, rng, fac, 2, spread=spread), bsdf.inputs["Base Color"])
+        if kind == "smooth":
+            bsdf.inputs["Roughness"].default_value = float(rng.uniform(0.05, 0.45))
     else:
         fac = _procedural_factor(nt, rng, vec)
         dark = kind == "dark"

@@ -450,8 +450,10 @@ def _on_backdrop(backdrop, grid, origins: np.ndarray, results: list) -> list:
     """Per cube of a batch: (m,) bool, its candidates that some view shows on the backdrop
     (None where the cube has none, or there is no backdrop test). One test for the whole
     batch: the per-view work is the same, the calls are a batch's instead of a cube's."""
+    if backdrop is None:
+        return [None] * len(results)
     present = [o + cand[0] for o, cand in zip(origins, results) if cand is not None]
-    if backdrop is None or not present:
+    if not present:
         return [None] * len(results)
     flags = backdrop.on_backdrop(grid.centers(np.concatenate(present)))
     parts = iter(np.split(flags, np.cumsum([len(x) for x in present])[:-1]))

@@ -255,7 +255,9 @@ def apply_levels(images: torch.Tensor, lut: torch.Tensor, opencv: bool | None = 
     """images (V, H, W, 3) uint8, lut (V, 256, 3) uint8 → each pixel's channel c of view v
     replaced by lut[v, level, c]: OpenCV's table lookup (opencv None: on the CPU), else a
     gather on the images' device."""
-    if opencv if opencv is not None else images.device.type == "cpu":
+    if opencv is None:
+        opencv = images.device.type == "cpu"
+    if opencv:
         import cv2
 
         out = np.empty(tuple(images.shape), np.uint8)
