@@ -61,9 +61,11 @@ BENCHMARKS = os.path.join(ROOT, "benchmarks")
 
 DEFAULT_SUITE = os.path.join(ROOT, "runs", "suite")
 DATA = os.path.join(ROOT, "..", "shared", "data")
-METRICS = ("fscore_1vox", "accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox",
+METRICS = ("precision_1vox", "recall_1vox", "fscore_1vox", "accuracy_mean_vox", "accuracy_median_vox", "completeness_mean_vox",
            "completeness_median_vox", "points", "seconds")
 COLUMNS = (
+    ("precision_1vox", "P@1vox", "{:6.3f}"),
+    ("recall_1vox", "R@1vox", "{:6.3f}"),
     ("fscore_1vox", "F@1vox", "{:6.3f}"),
     ("accuracy_mean_vox", "acc mean", "{:8.2f}"),
     ("accuracy_median_vox", "acc med", "{:7.2f}"),
@@ -241,8 +243,8 @@ def format_summary(results: dict, specs: list[dict], methods: list[str], setting
 
 def format_markdown(halves: dict, methods: list[str]) -> str:
     """Each half's per-kind and overall means as a Markdown table (for docs/MODEL_CARD.md)."""
-    lines = ["| half | kind | method | F@1 voxel | acc mean / median | compl mean / median | scenes |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| half | kind | method | P@1 voxel | R@1 voxel | F@1 voxel | acc mean / median | compl mean / median | scenes |",
+             "|---|---|---|---|---|---|---|---|---|"]
 
     def num(v, f):
         return "—" if v is None or not math.isfinite(v) else f.format(v)
@@ -254,11 +256,26 @@ def format_markdown(halves: dict, methods: list[str]) -> str:
                 if r is None:
                     continue
                 label = f"**{kind}**" if kind == "mean" else kind
-                lines.append(f"| {split} | {label} | {m} | {num(r['fscore_1vox'], '{:.3f}')} | "
+                lines.append(f"| {split} | {label} | {m} | {num(r.get('precision_1vox'), '{:.3f}')} | "
+                             f"{num(r.get('recall_1vox'), '{:.3f}')} | {num(r['fscore_1vox'], '{:.3f}')} | "
                              f"{num(r['accuracy_mean_vox'], '{:.2f}')} / {num(r['accuracy_median_vox'], '{:.2f}')} | "
                              f"{num(r['completeness_mean_vox'], '{:.2f}')} / {num(r['completeness_median_vox'], '{:.2f}')} | "
                              f"{r['scenes']} |")
     return "\n".join(lines)
+
+
+def write_picture(path: str, points: np.ndarray, refs: tuple, scene: str, title: str) -> None:
+    """The scene's error picture (error_picture.py) from its middle camera, at path (PNG)."""
+    import cv2
+
+    from benchmarks.evaluation import error_picture as EP
+    from surfacenet_addon.job import load_job
+
+    seen, surface = refs
+    job = load_job(scene)
+    img = EP.error_picture(points, (surface or seen).points, seen.points, seen.voxel_size,
+                           EP.picture_camera(job.cameras), title=title)
+    cv2.imwrite(path, img)
 
 
 # --------------------------------------------------------------------------- real photos
@@ -372,7 +389,8 @@ def format_real(real: dict) -> str:
 
 def score(suite: str, out: str, weights: str | None, split: str = "all", shipped: bool = True,
           baselines: bool = False, real: bool = False, dtu: bool = False, threads: int | None = None,
-          per_kind: int = suite_spec.PER_KIND, log=None, settings: dict | None = None) -> dict:
+          per_kind: int = suite_spec.PER_KIND, log=None, settings: dict | None = None,
+          kinds=suite_spec.KINDS) -> dict:
     """Score the suite (see the module docstring) with `settings` (run_settings(); the
     defaults when None); returns the summary (also OUT/summary.json)."""
     from surfacenet_addon.io.ply import read_ply
@@ -400,9 +418,9 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
     shas = {m: (file_sha256(w) if w else None) for m, w in methods.items()}
     if "untrained" in shas:  # the same network wherever it is written: key it by what made it
         shas["untrained"] = "untrained-seed0-like-" + file_sha256(weights or shipped_path)
-    specs = [s for s in suite_spec.suite_scenes(per_kind, split)
+    specs = [s for s in suite_spec.suite_scenes(per_kind, split, kinds)
              if os.path.isfile(os.path.join(suite, s["name"], "reference.npy"))]
-    missing = [s["name"] for s in suite_spec.suite_scenes(per_kind, split) if s not in specs]
+    missing = [s["name"] for s in suite_spec.suite_scenes(per_kind, split, kinds) if s not in specs]
     summary = {"suite": os.path.abspath(suite), "split": split, "methods": {m: w for m, w in methods.items()},
                "weights_sha256": shas, "params": settings, "threads": threads, "missing_scenes": missing,
                "scenes": {}}
@@ -426,7 +444,10 @@ def score(suite: str, out: str, weights: str | None, split: str = "all", shipped
                 os.makedirs(os.path.dirname(ply), exist_ok=True)
                 method = "photo-consistency" if m == "photo-consistency" else "trained"
                 rep = V.run_reconstruction(V.settings_command(scene, ply, method, w, settings, threads), ply, log)
-                metrics = {} if "error" in rep else V.measure(read_ply(ply)[0], refs[0], surface=refs[1])
+                points = None if "error" in rep else read_ply(ply)[0]
+                metrics = {} if points is None else V.measure(points, refs[0], surface=refs[1])
+                if points is not None:
+                    write_picture(os.path.join(out, name, f"{m}.png"), points, refs, scene, f"{name} {m}")
                 cached = {"key": key, "metrics": V.row_of(metrics, rep),
                           "report": {k: rep.get(k) for k in ("points", "seconds", "wall_s", "device", "precision",
                                                              "error")}}
@@ -477,6 +498,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="score folder, e.g. runs/suite_scores/NAME (results cached there)")
     p.add_argument("--suite", default=DEFAULT_SUITE, help="the rendered suite (default: runs/suite)")
     p.add_argument("--split", choices=["dev", "test", "all"], default="all")
+    p.add_argument("--kinds", default=",".join(suite_spec.KINDS), help="comma-separated kinds to score (default: all)")
     p.add_argument("--per-kind", type=int, default=suite_spec.PER_KIND,
                    help=f"variants per kind the suite was rendered with (default {suite_spec.PER_KIND})")
     p.add_argument("--no-shipped", action="store_true",
@@ -496,9 +518,16 @@ def main(argv=None) -> int:
                         "benchmarks/evaluation/rethreshold_sweep.py) and print the best settings")
     p.add_argument("--sweep-tau", default=",".join(map(str, RS.TAUS)), metavar="LIST", help="τ values of --sweep")
     p.add_argument("--sweep-gamma", default=",".join(map(str, RS.GAMMAS)), metavar="LIST", help="γ values of --sweep")
+    p.add_argument("--sweep-nv", default="", metavar="LIST", help="N_v values of --sweep (default: the run's N_v)")
+    p.add_argument("--sweep-temperature", default="1", metavar="LIST",
+                   help="fusion temperatures of --sweep, as ratios to the shipped one (inf: the plain mean)")
     a = p.parse_args(argv)
     try:
         taus, gammas = RS.parse_values(a.sweep_tau, "--sweep-tau"), RS.parse_values(a.sweep_gamma, "--sweep-gamma")
+        nvs = tuple(int(v) for v in a.sweep_nv.split(",") if v.strip()) or None
+        ratios = tuple(float(v) for v in a.sweep_temperature.split(",") if v.strip())
+        if (nvs and min(nvs) < 1) or not ratios or min(ratios) <= 0:
+            raise ValueError("--sweep-nv: whole numbers ≥ 1; --sweep-temperature: numbers > 0")
     except ValueError as e:
         p.error(str(e))
     if a.weights and not os.path.isfile(a.weights):
@@ -509,8 +538,13 @@ def main(argv=None) -> int:
     if not a.weights and default_weights_path() is None:
         print("error: no trained weights are shipped with this build; pass --weights PATH", file=sys.stderr)
         return 2
+    try:
+        kinds = [k.strip() for k in a.kinds.split(",") if k.strip()]
+        suite_spec.suite_scenes(a.per_kind, a.split, kinds)
+    except ValueError as e:
+        p.error(str(e))
     if not os.path.isdir(a.suite) or not any(os.path.isfile(os.path.join(a.suite, s["name"], "reference.npy"))
-                                            for s in suite_spec.suite_scenes(a.per_kind, a.split)):
+                                            for s in suite_spec.suite_scenes(a.per_kind, a.split, kinds)):
         print(f"error: no {a.split} scenes of the suite in {a.suite}; render them with "
               ".venv/bin/python benchmarks/suite_render.py --out " + a.suite, file=sys.stderr)
         return 2
@@ -524,7 +558,8 @@ def main(argv=None) -> int:
         return 2
     t0 = time.perf_counter()
     summary = score(a.suite, os.path.abspath(a.out), a.weights, a.split, not a.no_shipped, a.baselines, a.real, a.dtu,
-                    a.threads, a.per_kind, log=lambda m: print(m, file=sys.stderr, flush=True), settings=settings)
+                    a.threads, a.per_kind, log=lambda m: print(m, file=sys.stderr, flush=True), settings=settings,
+                    kinds=kinds)
     print(summary["table"])
     if a.sweep:
         for method in summary["methods"]:
@@ -533,7 +568,7 @@ def main(argv=None) -> int:
             if not scenes:
                 print(f"\nno result caches of {method} to re-threshold", file=sys.stderr)
                 continue
-            rows = RS.sweep(scenes, taus, gammas, settings["nv"])
+            rows = RS.sweep(scenes, taus, gammas, settings["nv"], nvs=nvs, temperature_ratios=ratios)
             print("\n" + RS.format_sweep(rows, method))
             print(f"wrote {RS.write_sweep(rows, os.path.abspath(a.out), method)}", file=sys.stderr)
     print(f"\n{len(summary['scenes'])} scenes in {time.perf_counter() - t0:.0f} s; wrote "

@@ -40,6 +40,19 @@ def test_split_is_deterministic_disjoint_and_covers_every_kind():
     assert all(len(s["seed"]) == 3 and s["seed"][0] == SPEC.SUITE_SEED for s in a)
 
 
+def test_scenes_are_at_users_scale_with_a_few_large_photos_in_each_half():
+    scenes = SPEC.suite_scenes()
+    assert len(scenes) == 60 and {"indoor", "turntable", "shiny"} <= set(SPEC.KINDS)
+    for half in SPEC.SPLITS:
+        sizes = [tuple(s["image_size"]) for s in scenes if s["split"] == half]
+        assert len(sizes) == 30 and sizes.count(SPEC.HIRES_SIZE) == 2
+        assert sizes.count(SPEC.IMAGE_SIZE) == 28 == sizes.count((640, 480))
+    assert set(SPEC.VIEWS) == set(SPEC.KINDS) == set(SPEC.DESCRIPTIONS)
+    for kind, (lo, hi) in SPEC.VIEWS.items():  # the rigs users shoot: 24-50 views, the sparse kind excepted
+        assert (10, 16) == (lo, hi) if kind == "sparse" else 24 <= lo <= hi <= 50
+    assert SPEC.GRID_RANGE == (96, 160) and SPEC.FOOTPRINT_PX == (2.0, 4.0)
+
+
 def test_split_refuses_bad_arguments():
     with pytest.raises(ValueError, match="split"):
         SPEC.suite_scenes(split="train")
@@ -109,7 +122,7 @@ def test_summarise_means_per_kind_and_half():
     assert "dev half" in text and "test half" in text and "facade_test1" in text
     md = S.format_markdown(out, ["w"]).splitlines()
     assert len(md) == 2 + 2 * 3  # header, rule, per half: facade, sparse, mean
-    assert md[2].startswith("| dev | facade | w | 0.200 |") and "| — / 0.50 |" in md[3]
+    assert md[2].startswith("| dev | facade | w | — | — | 0.200 |") and "| — / 0.50 |" in md[3]
 
 
 def test_cached_results_are_found_by_key_here_or_in_a_sibling(tmp_path):
@@ -174,3 +187,55 @@ def test_the_code_hash_follows_every_source_file_and_nothing_else(tmp_path):
     (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 3\n")
     assert S.source_sha256(str(tmp_path / "pkg")) != first
     assert len(S.source_sha256()) == 64  # the package itself
+
+
+# --------------------------------------------------------------------------- precision, recall, pictures
+
+
+def _grid_plane(n, spacing):
+    x, y = np.meshgrid(np.arange(n) * spacing, np.arange(n) * spacing, indexing="ij")
+    return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+
+
+def test_precision_and_recall_of_a_cloud_with_a_known_share_moved_off_the_surface():
+    voxel = 0.02
+    surface = _grid_plane(160, voxel / 4)                    # the true plane, dense
+    ref = V.Reference(surface, voxel)
+    cloud = _grid_plane(67, 0.6 * voxel)                     # spaced wider than the thinning: every point counts
+    cloud = cloud[(cloud[:, :2] < 159 * voxel / 4).all(axis=1)]
+    rng = np.random.default_rng(3)
+    moved = rng.random(len(cloud)) < 0.3
+    cloud[moved, 2] += 3 * voxel                             # a shell 3 voxels off
+    m = V.measure(cloud, ref, surface=ref)
+    assert m["precision_1vox"] == pytest.approx(1 - moved.mean(), abs=0.005)
+    assert m["recall_1vox"] > 0.99                           # the rest still covers the plane
+    p, r = m["precision_1vox"], m["recall_1vox"]
+    assert m["fscore_1vox"] == pytest.approx(2 * p * r / (p + r))
+    # and the table shows them beside F
+    row = V.row_of(m, {"seconds": {"total": 1.0}})
+    line = S.format_rows([("plane", "w", row)], "").splitlines()[-1]
+    assert f"{p:6.3f}" in line and f"{r:6.3f}" in line
+
+
+def test_error_picture_colours_points_by_distance_and_the_reference_by_recall():
+    from benchmarks.evaluation import error_picture as EP
+    from surfacenet_addon.geometry.camera import Camera
+
+    voxel = 0.02
+    surface = _grid_plane(100, voxel / 2)                    # a 1 m plane at z = 0
+    cam = Camera("c", np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]]), np.diag([1.0, -1.0, -1.0]),
+                 np.array([-0.5, 0.5, 2.0]), 320, 240, "")   # above the plane, looking down
+    near = surface[surface[:, 0] < 0.5].copy()               # the left half, on the surface
+    far = surface[surface[:, 0] >= 0.5][::9] + [0, 0, 3 * voxel]  # a few points 3 voxels up on the right
+    img = EP.error_picture(np.concatenate([near, far]), surface, surface, voxel, cam, title="t")
+    assert img.shape == (240, 640, 3)
+    left, right = img[:, :320].reshape(-1, 3), img[:, 320:].reshape(-1, 3)
+
+    def count(part, colour):
+        return int((part == np.array(colour, np.uint8)).all(axis=1).sum())
+
+    green, red = EP.BANDS[0][1], EP.BANDS[-1][1]
+    assert count(left, green) > 5000 and count(left, red) > 200
+    # the reference: found on the left, missed on the right (the far points are 3 voxels off)
+    assert count(right, EP.FOUND) > 5000 and count(right, EP.MISSED) > 5000
+    assert EP.band_colours(np.array([0.1, 0.7, 1.5, 9.0])).tolist() == [list(c) for _, c in EP.BANDS]
