@@ -9,11 +9,18 @@ test with a real run).
 
 The mean F is over the half's scenes (each kind has the same number of scenes in a half),
 measured as the scoring measures (validation.measure).
+
+N_v (at most the pairs a cache holds) and the fusion's softmax temperature sweep from the
+cache too: the cache keeps each cube's fusion weights w = softmax(r / T0), so the weights at
+temperature T are w^(T0/T), renormalised (the pairs' order, and so which N_v are fused, do
+not depend on T; T = inf is the plain mean).
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
+import math
 import os
 
 import numpy as np
@@ -37,34 +44,64 @@ def parse_values(text: str, name: str) -> tuple[float, ...]:
     return vals
 
 
-def sweep(scenes: dict, taus=TAUS, gammas=GAMMAS, nv: int | None = None, log=None) -> list[dict]:
+def at_temperature(cache, ratio: float):
+    """The cache with its fusion weights at another softmax temperature: ratio = T / T0 (the
+    temperature the weights were made at); inf gives every used pair the same weight."""
+    if ratio == 1:
+        return cache
+    w = cache.cube_pair_weights.astype(np.float64)
+    used = w > 0
+    if math.isinf(ratio):
+        new = used.astype(np.float64)
+    else:
+        new = np.where(used, np.power(np.where(used, w, 1.0), 1.0 / ratio), 0.0)
+    total = new.sum(axis=1, keepdims=True)
+    new = np.divide(new, total, out=np.zeros_like(new), where=total > 0)
+    return dataclasses.replace(cache, cube_pair_weights=new.astype(np.float32))
+
+
+def sweep(scenes: dict, taus=TAUS, gammas=GAMMAS, nv: int | None = None, log=None, nvs=None,
+          temperature_ratios=(1.0,)) -> list[dict]:
     """scenes: {name: (kind, cache, seen, surface)} (a ResultCache and the two
-    validation.Reference of the scene) → one row per (τ, γ): {"tau", "gamma", "f" (mean over
-    the scenes), "kinds" {kind: mean F}, "per_scene" {name: F}, "points" (total)}, best first.
-    nv: the pairs fused per voxel (None: each cache's own count)."""
+    validation.Reference of the scene) → one row per (N_v, temperature ratio, τ, γ): {"tau",
+    "gamma", "nv", "temperature_ratio", "f", "precision", "recall" (means over the scenes, at
+    1 voxel), "kinds" {kind: mean F}, "per_scene" {name: F}, "points" (total)}, best first.
+    nv: the pairs fused per voxel (None: each cache's own count), or nvs, several;
+    temperature_ratios: T / T0 of the fusion weights (at_temperature)."""
     from surfacenet_addon.extraction.surface_extraction import Extractor
     from surfacenet_addon.run_config import Params
 
     if not scenes:
         raise ValueError("no result caches to re-threshold")
     rows = []
-    extractors = {name: Extractor(cache) for name, (_, cache, _, _) in scenes.items()}
+    for ratio, nv_i in itertools.product(temperature_ratios, nvs or (nv,)):
+        extractors = {name: Extractor(at_temperature(cache, ratio)) for name, (_, cache, _, _) in scenes.items()}
+        rows += _sweep_thresholds(scenes, extractors, taus, gammas, nv_i, ratio, log, Params)
+    return sorted(rows, key=lambda r: -r["f"])
+
+
+def _sweep_thresholds(scenes, extractors, taus, gammas, nv, ratio, log, Params) -> list[dict]:
+    rows = []
     for tau, gamma in itertools.product(taus, gammas):
-        per_scene, points = {}, 0
+        per_scene, pr, points = {}, [], 0
         for name, (kind, cache, seen, surface) in scenes.items():
             n = cache.n_pairs if nv is None else min(nv, cache.n_pairs)
             pts = extractors[name].extract(Params(tau=tau, gamma=gamma, nv=n)).points
-            per_scene[name] = float(V.measure(pts, seen, surface=surface)["fscore_1vox"])
+            m = V.measure(pts, seen, surface=surface)
+            per_scene[name] = float(m["fscore_1vox"])
+            pr.append((m["precision_1vox"], m["recall_1vox"]))
             points += len(pts)
         kinds = {}
         for name, (kind, *_rest) in scenes.items():
             kinds.setdefault(kind, []).append(per_scene[name])
-        rows.append({"tau": tau, "gamma": gamma, "f": float(np.mean(list(per_scene.values()))),
+        rows.append({"tau": tau, "gamma": gamma, "nv": nv, "temperature_ratio": ratio,
+                     "f": float(np.mean(list(per_scene.values()))),
+                     "precision": float(np.nanmean([p for p, _ in pr])), "recall": float(np.mean([r for _, r in pr])),
                      "kinds": {k: float(np.mean(v)) for k, v in kinds.items()}, "per_scene": per_scene,
                      "points": points})
         if log:
-            log(f"sweep τ {tau:g} γ {gamma:g}: F {rows[-1]['f']:.3f}")
-    return sorted(rows, key=lambda r: -r["f"])
+            log(f"sweep N_v {nv} T/T0 {ratio:g} τ {tau:g} γ {gamma:g}: F {rows[-1]['f']:.3f}")
+    return rows
 
 
 def load_scenes(suite: str, out: str, kinds: dict, method: str) -> dict:
@@ -86,11 +123,14 @@ def load_scenes(suite: str, out: str, kinds: dict, method: str) -> dict:
 def format_sweep(rows: list[dict], method: str, top: int = 8) -> str:
     """The best `top` rows as a table: τ, γ, mean F, F per kind, points."""
     kinds = [k for k in suite_spec.KINDS if k in rows[0]["kinds"]]
-    head = f"{'τ':>5} {'γ':>5} {'F':>6}  " + " ".join(f"{k[:9]:>9}" for k in kinds) + f" {'points':>8}"
+    head = f"{'N_v':>3} {'T/T0':>5} {'τ':>5} {'γ':>5} {'P':>6} {'R':>6} {'F':>6}  " + " ".join(f"{k[:9]:>9}" for k in kinds) + f" {'points':>8}"
     lines = [f"Re-thresholded caches of {method} ({len(rows[0]['per_scene'])} scenes), best {min(top, len(rows))} "
              f"of {len(rows)} settings", head]
     for r in rows[:top]:
-        lines.append(f"{r['tau']:5.2f} {r['gamma']:5.2f} {r['f']:6.3f}  "
+        nv = "own" if r.get("nv") is None else str(r["nv"])
+        lines.append(f"{nv:>3} {r.get('temperature_ratio', 1.0):5g} {r['tau']:5.2f} {r['gamma']:5.2f} "
+                     f"{r.get('precision', float('nan')):6.3f} "
+                     f"{r.get('recall', float('nan')):6.3f} {r['f']:6.3f}  "
                      + " ".join(f"{r['kinds'][k]:9.3f}" for k in kinds) + f" {r['points']:8d}")
     return "\n".join(lines)
 

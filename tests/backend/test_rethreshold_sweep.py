@@ -57,3 +57,26 @@ def test_written_sweep_is_whole(tmp_path):
     rows = [{"tau": 0.6, "gamma": 0.6, "f": 0.5, "kinds": {}, "per_scene": {}, "points": 3}]
     path = RS.write_sweep(rows, str(tmp_path), "shipped")
     assert os.path.basename(path) == "sweep_shipped.json" and os.listdir(tmp_path) == ["sweep_shipped.json"]
+
+
+def test_temperature_reweighting_is_the_softmax_at_the_new_temperature():
+    cache = synthetic_cache(2, cubes=(2, 1, 1), s=10, m=1, P=3, V=5, noise=0.25, thickness=3.0)
+    rng = np.random.default_rng(0)
+    r = rng.normal(size=cache.cube_pair_weights.shape)
+    t0 = 2.0
+    w0 = np.exp(r / t0) / np.exp(r / t0).sum(axis=1, keepdims=True)
+    cache.cube_pair_weights = w0.astype(np.float32)
+    assert RS.at_temperature(cache, 1.0) is cache
+    for t in (1.0, 4.0):
+        want = np.exp(r / t) / np.exp(r / t).sum(axis=1, keepdims=True)
+        got = RS.at_temperature(cache, t / t0).cube_pair_weights
+        assert np.allclose(got, want, atol=1e-5)
+    flat = RS.at_temperature(cache, float("inf")).cube_pair_weights
+    assert np.allclose(flat, 1 / cache.n_pairs)
+    assert cache.cube_pair_weights is not flat  # the given cache is left as it was
+    cache.cube_pair_weights[0, -1] = 0  # an unused slot stays unused
+    assert RS.at_temperature(cache, 3.0).cube_pair_weights[0, -1] == 0
+    rows = RS.sweep({"a_dev0": ("floating", cache, *(2 * [V.Reference(extract_surface(cache, Params(tau=0.6, gamma=0.6, nv=3)).points, float(cache.voxel_size))]))},
+                    taus=(0.6,), gammas=(0.6,), nvs=(2, 3), temperature_ratios=(1.0, float("inf")))
+    assert {(r["nv"], r["temperature_ratio"]) for r in rows} == {(2, 1.0), (3, 1.0), (2, float("inf")), (3, float("inf"))}
+    assert max(rows, key=lambda r: r["f"])["nv"] == 3
