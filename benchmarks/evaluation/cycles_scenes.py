@@ -447,10 +447,13 @@ def _lights(scene, rng) -> dict:
 
 
 def render_rig(scene, cam_pos: np.ndarray, targets: np.ndarray, lens: float, img_dir: str, verbose: bool = False,
-               log=None) -> tuple[list, float]:
+               log=None, shoot=None) -> tuple[list, float]:
     """Add one camera per position (looking at its target, `lens` mm on a 36 mm sensor), render
     each into img_dir/camNNN.png and show it as the camera's background image. Returns (camera
-    names, render seconds)."""
+    names, render seconds).
+
+    shoot(i, cam): the camera object that takes photo i, set up for it (default: cam itself),
+    e.g. a fixed camera before a turntable turned so that view i lands there."""
     log = log or (lambda m: None)
     names = []
     t0 = time.perf_counter()
@@ -466,7 +469,7 @@ def render_rig(scene, cam_pos: np.ndarray, targets: np.ndarray, lens: float, img
         scene.collection.objects.link(cam)
         cam.location = tuple(cam_pos[i])
         look_at(cam, tuple(targets[i]))
-        scene.camera = cam
+        scene.camera = cam if shoot is None else shoot(i, cam)
         path = os.path.join(img_dir, f"{name}.png")
         scene.render.filepath = path
         with _quiet(not verbose):

@@ -538,39 +538,22 @@ def turntable_render(scene, pivot, cam_pos: np.ndarray, targets: np.ndarray, len
     cameras (with their photos as background images) and leaves the turntable as it was."""
     from mathutils import Matrix
 
-    log = log or (lambda m: None)
-    shoot = bpy.data.objects.new("ShootingCamera", bpy.data.cameras.new("ShootingCamera"))
-    shoot.data.lens, shoot.data.sensor_width, shoot.data.clip_start, shoot.data.clip_end = lens, 36.0, 0.05, 100.0
-    scene.collection.objects.link(shoot)
-    names, t0 = [], time.perf_counter()
-    for i in range(len(cam_pos)):
-        name = f"cam{i:03d}"
-        data = bpy.data.cameras.new(name)
-        data.lens, data.sensor_width, data.clip_start, data.clip_end, data.display_size = lens, 36.0, 0.05, 100.0, 0.15
-        cam = bpy.data.objects.new(name, data)
-        scene.collection.objects.link(cam)
-        cam.location = tuple(cam_pos[i])
-        look_at(cam, tuple(targets[i]))
+    shooter = bpy.data.objects.new("ShootingCamera", bpy.data.cameras.new("ShootingCamera"))
+    shooter.data.lens, shooter.data.sensor_width, shooter.data.clip_start, shooter.data.clip_end = lens, 36.0, 0.05, 100.0
+    scene.collection.objects.link(shooter)
+
+    def shoot(i, cam):
         bpy.context.view_layer.update()
         turn = -math.pi / 2 - math.atan2(float(cam_pos[i][1]), float(cam_pos[i][0]))
         pivot.rotation_euler.z = turn
-        shoot.matrix_world = Matrix.Rotation(turn, 4, "Z") @ cam.matrix_world
-        scene.camera = shoot
-        path = os.path.join(img_dir, f"{name}.png")
-        scene.render.filepath = path
-        with CS._quiet(not verbose):
-            bpy.ops.render.render(write_still=True)
-        img = bpy.data.images.load(path, check_existing=True)
-        img.name = name
-        bg = data.background_images.new()
-        bg.image = img
-        data.show_background_images = True
-        names.append(name)
-        log(f"rendered {name} ({i + 1}/{len(cam_pos)})")
+        shooter.matrix_world = Matrix.Rotation(turn, 4, "Z") @ cam.matrix_world
+        return shooter
+
+    names, seconds = CS.render_rig(scene, cam_pos, targets, lens, img_dir, verbose, log, shoot=shoot)
     pivot.rotation_euler.z = 0.0
-    bpy.data.objects.remove(shoot, do_unlink=True)
+    bpy.data.objects.remove(shooter, do_unlink=True)
     bpy.context.view_layer.update()
-    return names, time.perf_counter() - t0
+    return names, seconds
 
 
 def build_shiny(rng) -> dict:
