@@ -11,14 +11,15 @@ says which), 3 cancelled (Ctrl+C, SIGTERM or SIGHUP: the worker is stopped and i
 removed), 1 an internal error. The outputs (--out, --mesh, --save) are checked before the run
 (surfacenet_addon/io/output_paths.py): never an input of the run, a link, a folder or a device.
 
-Options --tau, --gamma, --beta/--adaptive, --nv, --[no-]subvoxel, --voxel-size, --cube-size
-override the scene's SurfaceNet settings; --out writes the points as PLY, --mesh PATH builds
-the result's mesh object (the panel's Mesh option) and writes it as PLY, --save the .blend
-with the point object (and mesh object) in it.
+Options --tau, --gamma, --beta/--adaptive, --nv, --[no-]subvoxel, --verify-min, --[no-]verify,
+--voxel-size, --cube-size override the scene's SurfaceNet settings; --out writes the points as
+PLY, --mesh PATH builds the result's mesh object (the panel's Mesh option) and writes it as
+PLY, --save the .blend with the point object (and mesh object) in it.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import importlib.util
 import os
@@ -72,6 +73,10 @@ def parse_args(args: list[str]) -> argparse.Namespace:
     p.add_argument("--nv", type=int, help=scene_help("nv"))
     p.add_argument("--subvoxel", action=argparse.BooleanOptionalAction, default=None,
                    help="points at sub-voxel positions or voxel centres (default: the panel's Sub-voxel Points, on)")
+    p.add_argument("--verify", action=argparse.BooleanOptionalAction, default=None,
+                   help="check every point in the photos, moving it to its photo-consistent depth or dropping it "
+                        "(default: the panel's Verify in Photos, on in a new scene)")
+    p.add_argument("--verify-min", type=float, help=scene_help("verify_min"))
     p.add_argument("--selected-only", action="store_true", help="only the cameras selected in the file")
     p.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, default=None,
                    help="run twice, the second run's view pairs from the views that see the first run's points "
@@ -94,6 +99,7 @@ def parse_args(args: list[str]) -> argparse.Namespace:
         ("--gamma", a.gamma, lambda v: 0 <= v <= 1, "in [0, 1]"),
         ("--beta", a.beta, lambda v: v >= 0, "≥ 0"),
         ("--nv", a.nv, lambda v: v >= 1, "≥ 1"),
+        ("--verify-min", a.verify_min, lambda v: -1 <= v <= 1, "in [-1, 1]"),
     ):
         if value is not None and not (value == value and ok(value)):
             p.error(f"{name} must be {allowed}, got {value:g}")
@@ -137,39 +143,11 @@ def run(args: argparse.Namespace) -> int:
     rc = addon.operators.reconstruct
     prefs = addon.operators.preferences
     errors = addon.surfacenet_addon.errors
-    run_config = addon.surfacenet_addon.run_config
 
     scene = bpy.data.scenes.get(args.scene) if args.scene else bpy.context.scene
     if scene is None:
         return fail(f"no scene named {args.scene!r}; scenes: {', '.join(s.name for s in bpy.data.scenes)}", EXIT_USER)
-    opts = rc.options_from_scene(scene)
-    if args.volume:
-        opts.volume, opts.volume_name, opts.use_frusta = None, args.volume, False
-    if args.common_view:
-        opts.use_frusta = True
-    if args.voxel_size is not None:
-        opts.voxel_size = args.voxel_size
-    cfg_run = opts.config
-    if args.cube_size is not None:
-        cfg_run.cube_size = args.cube_size
-    p = cfg_run.params
-    beta = p.beta
-    if args.beta is not None:
-        beta = args.beta
-    elif args.adaptive:
-        beta = beta if beta is not None else run_config.ADAPTIVE_BETA
-    cfg_run.params = run_config.Params(
-        tau=p.tau if args.tau is None else args.tau,
-        gamma=p.gamma if args.gamma is None else args.gamma,
-        beta=beta,
-        nv=p.nv if args.nv is None else args.nv,
-        subvoxel=p.subvoxel if args.subvoxel is None else args.subvoxel,
-    )
-    opts.selected_only = opts.selected_only or args.selected_only
-    if args.visibility_pass is not None:
-        cfg_run.visibility_pass = args.visibility_pass
-    cfg_run.up = args.up or cfg_run.up
-    opts.replace = opts.replace or args.replace
+    opts = scene_options(addon, scene, args)
 
     cfg = prefs.backend_config(bpy.context)
     if args.backend_python:
@@ -225,6 +203,39 @@ def run(args: argparse.Namespace) -> int:
         bpy.ops.wm.save_as_mainfile(filepath=path, copy=False)
         sys.stderr.write(f"batch_reconstruct: saved {args.save}\n")
     return EXIT_OK
+
+
+def scene_options(addon, scene, args: argparse.Namespace):
+    """The SceneRun (operators/reconstruct.py) of the scene's SurfaceNet settings, with the
+    options given overriding them."""
+    run_config = addon.surfacenet_addon.run_config
+    opts = addon.operators.reconstruct.options_from_scene(scene)
+    if args.volume:
+        opts.volume, opts.volume_name, opts.use_frusta = None, args.volume, False
+    if args.common_view:
+        opts.use_frusta = True
+    if args.voxel_size is not None:
+        opts.voxel_size = args.voxel_size
+    cfg_run = opts.config
+    if args.cube_size is not None:
+        cfg_run.cube_size = args.cube_size
+    p = cfg_run.params
+    beta = p.beta
+    if args.beta is not None:
+        beta = args.beta
+    elif args.adaptive:
+        beta = beta if beta is not None else run_config.ADAPTIVE_BETA
+    overrides = {"tau": args.tau, "gamma": args.gamma, "nv": args.nv, "subvoxel": args.subvoxel,
+                 "verify_min": args.verify_min}
+    cfg_run.params = dataclasses.replace(p, beta=beta, **{k: v for k, v in overrides.items() if v is not None})
+    opts.selected_only = opts.selected_only or args.selected_only
+    if args.visibility_pass is not None:
+        cfg_run.visibility_pass = args.visibility_pass
+    if args.verify is not None:
+        cfg_run.verify = args.verify
+    cfg_run.up = args.up or cfg_run.up
+    opts.replace = opts.replace or args.replace
+    return opts
 
 
 def check_outputs(addon, scene, opts, cfg, selected, args) -> dict:

@@ -12,8 +12,11 @@ one Extractor as the add-on uses it:
   nv         an N_v change (new fusion and ray pooling)
   adaptive_first  the first adaptive threshold (β = 6, with the cube overlaps)
   beta       a β change (overlaps cached)
+  verify     a verification threshold change (the panel's Verification slider) on the same
+             cache with every probability 0.9 (so that every core row is a point at γ 0) and
+             verification arrays of the stage's shape (random values: only the cost is measured)
 Each cached change is timed `--repeat` times with different values; the slowest counts.
-Targets: tau and gamma < 100 ms, nv and beta < 1 s. Prints a table; with --json also a
+Targets: tau, gamma and verify < 100 ms, nv and beta < 1 s. Prints a table; with --json also a
 final JSON line {"voxels": M, "seconds": {...}, "points": {...}}.
 """
 from __future__ import annotations
@@ -23,6 +26,8 @@ import json
 import os
 import sys
 import time
+
+import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -92,7 +97,19 @@ def main(argv=None) -> int:
     secs["beta"], s = timed(lambda: ex.extract(Params(gamma=0.8, nv=5, beta=next(betas))), a.repeat)
     pts["beta"] = len(s)
 
-    targets = {"tau": 0.1, "gamma": 0.1, "nv": 1.0, "beta": 1.0}
+    rng = np.random.default_rng(0)
+    moved = rng.random(M) < 0.3
+    cache.set_verification(voxel_verified=cache.voxel_core, voxel_views=rng.integers(0, 6, M),
+                           voxel_ncc=rng.uniform(-1, 1, M), voxel_textured=rng.random(M) < 0.8, voxel_moved=moved,
+                           voxel_refined=np.where(moved[:, None], rng.uniform(-1, 1, (M, 3)), 0.0))
+    cache.voxel_pair_probs[:] = 0.9
+    ex = Extractor(cache)
+    ex.extract(Params(tau=0.47, gamma=0.0, nv=5))  # every core row a point (untimed)
+    mins = iter([0.5, 0.2, 0.4, 0.1, 0.6][: a.repeat] + [0.3] * a.repeat)
+    secs["verify"], s = timed(lambda: ex.extract(Params(tau=0.47, gamma=0.0, nv=5, verify_min=next(mins))), a.repeat)
+    pts["verify"] = len(s)
+
+    targets = {"tau": 0.1, "gamma": 0.1, "nv": 1.0, "beta": 1.0, "verify": 0.1}
     print(f"{'change':<16}{'seconds':>10}{'points':>12}  target")
     for k, v in secs.items():
         tgt = f"< {targets[k] * 1000:.0f} ms " + ("ok" if v < targets[k] else "MISSED") if k in targets else ""

@@ -1,4 +1,4 @@
-"""Live tweaking: τ, γ, β (adaptive) and N_v re-extract a result's points from its cache.
+"""Live tweaking: τ, γ, β (adaptive), N_v and Verification re-extract a result's points from its cache.
 
 No network and no subprocess: the cache holds every candidate voxel with its per-pair
 probabilities, and `surface_extraction` (numpy only) turns it into points in Blender's own
@@ -95,6 +95,7 @@ def params_of(settings) -> Params:
         beta=float(settings.beta) if settings.use_adaptive else None,
         nv=int(settings.nv),
         subvoxel=bool(settings.subvoxel),
+        verify_min=float(settings.verify_min),
     )
 
 
@@ -125,6 +126,7 @@ def refresh(obj) -> int:
     n = len(surf.points)
     settings.point_count = n
     settings.max_nv = cache.n_pairs
+    settings.verified = getattr(cache, "verified", False)
     settings.status = f"{n:,} points ({(time.perf_counter() - t0) * 1000:.0f} ms)"
     return n
 

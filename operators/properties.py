@@ -24,6 +24,11 @@ _SUBVOXEL = dict(name="Sub-voxel Points",
                  description="Move each point to the probability-weighted centre of its 3×3×3 neighbourhood "
                              "(off: points at voxel centres, as in the paper)",
                  default=Params.subvoxel)
+_VERIFY_MIN = dict(name="Verification",
+                   description="Photo-consistency a textured point needs in the photos (zero-mean NCC) unless it "
+                               "moved to a better depth; points no view sees are dropped at any value "
+                               "(-1 keeps every seen point; a run without Verify in Photos ignores it)",
+                   default=Params.verify_min, min=-1.0, max=1.0)
 
 
 def _volume_poll(self, obj):
@@ -74,6 +79,13 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
                     "colour or with a transparent film); photos with none of these skip nothing",
         default=RunConfig.backdrop_hull,
     )
+    verify: BoolProperty(
+        name="Verify in Photos",
+        description="Check every point in the photos at their full resolution: move it to its photo-consistent "
+                    "depth where the evidence is strong, and drop what no photo sees or what fails Verification "
+                    "(off: SurfaceNet's points alone)",
+        default=RunConfig.verify,
+    )
     scene_up: EnumProperty(
         name="Scene Up",
         description="The scene's up direction, which SurfaceNet (trained on scenes standing on a ground) takes "
@@ -96,6 +108,7 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
     beta: FloatProperty(**_BETA)
     nv: IntProperty(**_NV)
     subvoxel: BoolProperty(**_SUBVOXEL)
+    verify_min: FloatProperty(**_VERIFY_MIN)
     eval_reference: PointerProperty(
         name="Reference", type=bpy.types.Object, poll=_reference_poll,
         description="Mesh the result is compared with by Evaluate (accuracy and completeness)",
@@ -119,6 +132,7 @@ class SurfaceNetResultSettings(bpy.types.PropertyGroup):
     beta: FloatProperty(update=_upd, **_BETA)
     nv: IntProperty(update=_upd, **_NV)
     subvoxel: BoolProperty(update=_upd, **_SUBVOXEL)
+    verify_min: FloatProperty(update=_upd, **_VERIFY_MIN)
     use_mesh: BoolProperty(
         name="Mesh", update=_upd_mesh, default=False,
         description="Also show the surface as a mesh, a second object beside the points: the iso-surface of the "
@@ -129,6 +143,8 @@ class SurfaceNetResultSettings(bpy.types.PropertyGroup):
     mesh_stale: BoolProperty(default=False, description="The mesh is older than the parameters (Update Mesh)")
     mesh_seconds: FloatProperty(default=0.0, description="How long the last mesh took to build")
     max_nv: IntProperty(name="Pairs in Cache", default=0, min=0)
+    verified: BoolProperty(name="Verified", default=False,
+                           description="The run checked its points in the photos (Verification applies)")
     point_count: IntProperty(name="Points", default=0, min=0)
     status: StringProperty(name="Status", default="")
 

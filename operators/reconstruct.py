@@ -56,7 +56,7 @@ class SceneRun:
 def options_from_scene(scene) -> SceneRun:
     s = scene.surfacenet
     config = RunConfig(params=live.params_of(s), cube_size=int(s.cube_size), visibility_pass=bool(s.visibility_pass),
-                       backdrop_hull=bool(s.backdrop_hull), up=str(s.scene_up))
+                       backdrop_hull=bool(s.backdrop_hull), verify=bool(s.verify), up=str(s.scene_up))
     return SceneRun(
         voxel_size=float(s.voxel_size), config=config,
         volume=s.volume_object, use_frusta=s.volume_mode == "FRUSTA", selected_only=bool(s.use_selected_cameras),
@@ -196,11 +196,12 @@ def finish_run(scene, prepared: PreparedRun, outcome: worker_client.Outcome, vie
     with live.suspended():
         s = obj.surfacenet
         s.tau, s.gamma, s.nv = params.tau, params.gamma, params.nv
-        s.subvoxel = params.subvoxel
+        s.subvoxel, s.verify_min = params.subvoxel, params.verify_min
         s.use_adaptive = params.beta is not None
         if params.beta is not None:
             s.beta = params.beta
         s.max_nv = cache.n_pairs
+        s.verified = getattr(cache, "verified", False)
         s.point_count = len(surf.points)
         s.status = f"{len(surf.points):,} points"
     return obj
@@ -222,8 +223,8 @@ def worker_points(prepared: PreparedRun, outcome: worker_client.Outcome, params)
     try:
         with open(outcome.done["report"]) as f:
             ran = json.load(f)["params"]
-        if (ran["tau"], ran["gamma"], ran["beta"], ran["nv"], ran["subvoxel"]) != (
-                params.tau, params.gamma, params.beta, params.nv, params.subvoxel):
+        if (ran["tau"], ran["gamma"], ran["beta"], ran["nv"], ran["subvoxel"], ran["verify_min"]) != (
+                params.tau, params.gamma, params.beta, params.nv, params.subvoxel, params.verify_min):
             return None
         points, colors, _normals = read_ply(outcome.done["ply"])
     except (KeyError, TypeError, ValueError, OSError, SurfaceNetError):

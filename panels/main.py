@@ -103,6 +103,7 @@ class SURFACENET_PT_main(_SidebarPanel, bpy.types.Panel):
         col.prop(s, "use_selected_cameras")
         col.prop(s, "visibility_pass")
         col.prop(s, "backdrop_hull")
+        col.prop(s, "verify")
         col.prop(s, "scene_up")
         lines, error = _grid_summary(scene)
         box = layout.box()
@@ -137,12 +138,14 @@ class SURFACENET_PT_settings(_SidebarPanel, bpy.types.Panel):
         layout.use_property_split = True
         layout.use_property_decorate = False
         s = context.scene.surfacenet
-        _draw_params(layout, s)
+        _draw_params(layout, s, s.verify)
         layout.prop(s, "point_radius")
         layout.prop(s, "replace_previous")
 
 
-def _draw_params(layout, s) -> None:
+def _draw_params(layout, s, verifies: bool) -> None:
+    """The extraction's settings; Verification greyed unless `verifies` (the next run verifies, or
+    the result's did)."""
     col = layout.column()
     col.prop(s, "use_adaptive")
     sub = col.column()
@@ -152,6 +155,9 @@ def _draw_params(layout, s) -> None:
     sub.active = s.use_adaptive
     sub.prop(s, "beta")
     col.prop(s, "gamma", slider=True)
+    sub = col.column()
+    sub.active = verifies
+    sub.prop(s, "verify_min", slider=True)
     col.prop(s, "nv")
     col.prop(s, "subvoxel")
 
@@ -171,7 +177,7 @@ class SURFACENET_PT_result(_SidebarPanel, bpy.types.Panel):
         obj = context.active_object
         s = obj.surfacenet
         layout.label(text=obj.name, icon="OUTLINER_OB_POINTCLOUD")
-        _draw_params(layout, s)
+        _draw_params(layout, s, s.verified)
         cache = str(obj.get(result_object.CACHE_KEY, ""))
         if cache and not os.path.isfile(bpy.path.abspath(cache)):  # e.g. a /tmp cache after a reboot
             layout.label(text="Result cache gone: reconstruct again to tweak", icon="ERROR")

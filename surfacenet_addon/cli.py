@@ -99,6 +99,7 @@ def _add_threshold_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gamma", type=_number(float, "--gamma", 0, 1), **kw("gamma"))
     p.add_argument("--beta", type=_number(float, "--beta", 0), **kw("beta"))
     p.add_argument("--adaptive", action="store_true", help=f"adaptive threshold with β = {ADAPTIVE_BETA:g}")
+    p.add_argument("--verify-min", type=_number(float, "--verify-min", -1, 1), **kw("verify_min"))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -140,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
                    **kw("first_pass_nv", default=None))
     r.add_argument("--skip-empty", action=argparse.BooleanOptionalAction, **kw("skip_empty"))
     r.add_argument("--no-backdrop-hull", dest="backdrop_hull", action="store_false", **kw("backdrop_hull"))
+    r.add_argument("--no-verify", dest="verify", action="store_false", **kw("verify"))
     r.add_argument("--up", **kw("up"))
     r.add_argument("--view-pair-weights", **kw("view_pair_weights"))
     r.add_argument("--full-resolution", dest="match_footprint", action="store_false", **kw("match_footprint"))
@@ -317,12 +319,13 @@ def cmd_reconstruct(a) -> int:
         print("a shard runs without the visibility pass (it needs the whole first pass); "
               "compare the merged result with a --no-visibility-pass run", file=sys.stderr)
     config = RunConfig(
-        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=nv, subvoxel=a.subvoxel),
+        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=nv, subvoxel=a.subvoxel, verify_min=a.verify_min),
         cube_size=a.cube_size, device=a.device, precision=a.precision, threads=a.threads, weights=a.weights,
         view_pair_weights=a.view_pair_weights, method=a.method, pairs=a.pairs, fusion=a.fusion,
         rejection=a.rejection, visibility_pass=visibility_pass,
         first_pass_nv=a.first_pass_nv if a.first_pass_nv is not None else RunConfig.first_pass_nv,
         skip_empty=bool(a.skip_empty), backdrop_hull=a.backdrop_hull, up=a.up, match_footprint=a.match_footprint, shard=shard,
+        verify=a.verify,
     )
     job = Job(cameras=cams, bbox=bbox, voxel_size=voxel, config=config, outputs=paths)
     if not a.quiet:
@@ -362,7 +365,8 @@ def cmd_merge(a) -> int:
                           {"ply": "--out", "cache": "--cache"})
     cache = merge_caches([load_cache(p) for p in a.parts])
     beta = a.beta if a.beta is not None else (ADAPTIVE_BETA if a.adaptive else None)
-    params = Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv or cache.n_pairs, subvoxel=a.subvoxel)
+    params = Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv or cache.n_pairs, subvoxel=a.subvoxel,
+                    verify_min=a.verify_min)
     params.validate()
     surface = extract_surface(cache, params)
     mesh_path = _check_mesh_output(a.mesh, paths) if a.mesh else None

@@ -36,7 +36,7 @@ from .errors import Cancelled, InputError
 from .geometry.footprint import TRAINED_FOOTPRINT_MAX, match_footprints, shrink_image
 from .io.images import load_image_with_alpha
 from .job import Job
-from .io.result_cache import ResultCache, save_cache
+from .io.result_cache import CACHE_VERSION, ResultCache, save_cache
 from .network.runtime import choose_runtime, set_threads
 from .extraction.surface_extraction import extract_surface
 from .view_selection.planner import plan_job_pairs
@@ -84,7 +84,31 @@ def reconstruct(job: Job, progress=None, log=None, cancel=None) -> Reconstructio
         rec.report["coarse_pass"] = coarse_report
         rec.report["seconds"]["coarse_pass"] = coarse_report["seconds"]
         rec.report["seconds"]["total"] = round(rec.report["seconds"]["total"] + coarse_report["seconds"], 3)
+    if job.config.verify and job.config.shard[1] == 1 and job.config.method == "surfacenet":
+        verify_run(job, rec, progress, log, cancel)
     return rec
+
+
+def verify_run(job: Job, rec: Reconstruction, progress=None, log=None, cancel=None) -> None:
+    """The verification stage (verification/stage.py): the cache's candidates checked in the
+    photos, then the points extracted again with the job's parameters, verification
+    threshold included. A shard's cache is partial, so a shard does not verify."""
+    from .verification.stage import stage_device, verify_cache
+
+    progress = progress or (lambda *a: None)
+    t0 = time.perf_counter()
+    nv = int(rec.report["params"]["nv"])
+    progress("verify", 0, 1)
+    report = verify_cache(rec.cache, rec.surface.points, job.cameras, list(_iter_views(job)), nv, job.params.subvoxel,
+                          device=stage_device(job.device), progress=lambda d, t: progress("verify", d, t),
+                          log=log, cancel=cancel)
+    rec.surface = extract_surface(rec.cache, dataclasses.replace(job.params, nv=nv))
+    report["points_before"], report["points"] = rec.report["points"], int(len(rec.surface.points))
+    rec.report["verification"] = report
+    rec.report["points"] = report["points"]
+    seconds = round(time.perf_counter() - t0, 3)
+    rec.report["seconds"]["verify"] = seconds
+    rec.report["seconds"]["total"] = round(rec.report["seconds"]["total"] + seconds, 3)
 
 
 def reconstruct_two_pass(job: Job, inputs: PassInputs | None = None, progress=None, log=None,
@@ -466,7 +490,7 @@ def assemble_cache(job: Job, plan: RunPlan, chosen: ChosenPairs, loop: LoopResul
     grid, s = plan.cubes[0], job.cube_size
     rows = loop.rows
     cache = ResultCache(
-        version=1,
+        version=CACHE_VERSION,
         voxel_size=float(grid.voxel_size),
         floor=float(CANDIDATE_FLOOR),
         origin=grid.origin.astype(np.float64),
@@ -515,7 +539,8 @@ def run_report(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, loop: 
         "grid_shape": grid.shape.tolist(),
         "voxel_size": grid.voxel_size,
         "cube_size": job.cube_size,
-        "params": {"tau": p.tau, "gamma": p.gamma, "beta": p.beta, "nv": chosen.nv, "subvoxel": p.subvoxel},
+        "params": {"tau": p.tau, "gamma": p.gamma, "beta": p.beta, "nv": chosen.nv, "subvoxel": p.subvoxel,
+                   "verify_min": p.verify_min},
         **rt.runtime.describe(),
         "devices": rt.devices,
         "threads": rt.threads,

@@ -65,6 +65,12 @@ class Params:
                                    "point's 3×3×3 neighbourhood); --no-subvoxel gives voxel centres")
     """Move each point to the probability-weighted centre of its 3×3×3 neighbourhood
     (subvoxel.py); False gives voxel centres, the paper's output."""
+    verify_min: float = setting(0.3, "verification threshold in [-1, 1]: a point whose textured patch matches "
+                                     "the photos worse than this (zero-mean NCC) is dropped; -1 keeps every point "
+                                     "some view sees (a run without verification ignores it)")
+    """Verification threshold (extraction/verified.py): where the run verified its candidates,
+    a point that no view sees, or whose textured patch scores below this in the photos and did
+    not move to a better depth, is not a point."""
 
     def validate(self) -> None:
         if not 0.0 < self.tau < 1.0:
@@ -77,6 +83,8 @@ class Params:
             raise InputError(f"nv must be at least 1, got {self.nv}")
         if self.adaptive_iterations < 1:
             raise InputError(f"adaptive_iterations must be at least 1, got {self.adaptive_iterations}")
+        if not -1.0 <= self.verify_min <= 1.0:
+            raise InputError(f"verify_min must lie in [-1, 1], got {self.verify_min}")
 
 
 @dataclass
@@ -123,7 +131,7 @@ class RunConfig:
                                            "fifth of the time", kind=int, nullable=True)
     """Pairs per cube of the visibility pass's first run (None: N_v; always at most N_v). With
     fewer, the second run keeps the first run's result only where it found no surface. 2 was
-    chosen on the suite's dev half (docs/MODEL_CARD.md, "Defaults chosen on the dev half")."""
+    chosen on the suite's dev half (docs/MODEL_CARD.md, "Defaults chosen on the small suite's dev half")."""
     skip_empty: bool = setting(False, "run a coarse pass (2x voxels) first and the network only on the cubes near "
                                       "the surface it finds; never on a shard")
     """Coarse pass first (empty_space.py, pipeline.coarse_pass)."""
@@ -131,6 +139,10 @@ class RunConfig:
                                         "(alpha) backdrop show wholly on it (a silhouette test; other views carve "
                                         "nothing; --no-backdrop-hull: never)")
     """The silhouette test before the network (backdrop_hull.py)."""
+    verify: bool = setting(True, "check every candidate in the photos at their resolution, move it to its "
+                                 "photo-consistent depth where the evidence is strong and drop what no view "
+                                 "sees (--no-verify: the paper's method alone)")
+    """The verification stage after extraction (verification/stage.py)."""
     up: str = setting("auto", "the scene's up, the axis the network takes as its z (auto: from the cameras' up "
                               "vectors)", choices=("auto", *UP_CHOICES))
     """The scene's up for the network (network_frame.py)."""

@@ -30,17 +30,17 @@ CANCEL_GRACE_S = 5.0
 #: Seconds after SIGTERM before SIGKILL.
 KILL_GRACE_S = 3.0
 #: Share of the progress bar each stage fills, in order.
-STAGE_SPANS = {"load": (0.0, 0.05), "select": (0.05, 0.12), "network": (0.12, 0.92),
-               "extract": (0.92, 0.98), "write": (0.98, 1.0),
+STAGE_SPANS = {"load": (0.0, 0.05), "select": (0.05, 0.12), "network": (0.12, 0.80),
+               "extract": (0.80, 0.84), "verify": (0.84, 0.98), "write": (0.98, 1.0),
                # with the visibility pass (two runs, pipeline.reconstruct_two_pass): the first
                # takes about 62–65 % of the time (DTU, dino, temple; the second runs only the
                # cubes holding first-run points, with the first run's plan)
                "pass1_load": (0.0, 0.02), "pass1_select": (0.02, 0.07), "pass1_network": (0.07, 0.59),
                "pass1_extract": (0.59, 0.63), "pass2_load": (0.63, 0.64), "pass2_select": (0.64, 0.66),
-               "pass2_network": (0.66, 0.92)}
+               "pass2_network": (0.66, 0.80)}
 STAGE_LABELS = {"load": "Loading images", "select": "Choosing view pairs", "network": "Running SurfaceNet",
-                "extract": "Extracting points", "write": "Writing results",
-                "pass1_load": "Loading images", "pass1_select": "Choosing view pairs",
+                "extract": "Extracting points", "verify": "Checking points in the photos",
+                "write": "Writing results", "pass1_load": "Loading images", "pass1_select": "Choosing view pairs",
                 "pass1_network": "Running SurfaceNet (first pass)", "pass1_extract": "Extracting first-pass points",
                 "pass2_load": "Loading images again",
                 "pass2_select": "Choosing views that see the surface",

@@ -120,6 +120,7 @@ def run_settings(tau: float | None = None, gamma: float | None = None, nv: int |
     s["first_pass_nv"] = None if "--no-visibility-pass" in args else min(first or s["nv"], s["nv"])
     # In the key, so that results from before the backdrop test are not taken for its own.
     s["backdrop_hull"] = RunConfig.backdrop_hull and "--no-backdrop-hull" not in args
+    s["verify"] = RunConfig.verify and "--no-verify" not in args
     if args:
         s["args"] = args
     return s

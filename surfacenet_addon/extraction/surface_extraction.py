@@ -2,7 +2,9 @@
 
     fusion (fusion.py) → ray-pooling votes (ray_pooling.py) → threshold: τ, or τ_C per cube
     with β (adaptive_threshold.py) → the core voxels that pass become points, moved to
-    sub-voxel positions unless params.subvoxel is off (subvoxel.py).
+    sub-voxel positions unless params.subvoxel is off (subvoxel.py) → where the run verified
+    them, the verification threshold keeps those the photos confirm, the moved ones at their
+    refined positions (verified.py).
 
 Only `voxel_core` rows become points, so each grid voxel is reported at most once; the
 other rows still take part in ray pooling (within their cube) and in the adaptive
@@ -29,6 +31,7 @@ from .fusion import fuse
 from ..job import Params
 from ..io.result_cache import ResultCache
 from .subvoxel import centroid_offsets
+from .verified import kept_rows, refined_index
 from .ray_pooling import RayGroups, above, pooled_votes, ray_groups, vote_fraction, vote_passes
 
 
@@ -166,7 +169,8 @@ class Extractor:
 
     # -- the public call -----------------------------------------------------------------
     def surface_rows(self, params: Params) -> tuple[np.ndarray, adaptive.AdaptiveResult | None]:
-        """Cache rows that become points for `params`, and the adaptive result (or None)."""
+        """Cache rows that become points for `params`, and the adaptive result (or None); the
+        verification threshold applies after τ (or τ_C) and γ, so it never changes β's levels."""
         params.validate()
         c = self.cache
         nv = int(params.nv)
@@ -179,12 +183,13 @@ class Extractor:
         st = self._state(nv)
         passes = self._passes(st, nv, gamma)
         if params.beta is None:
-            mask = c.voxel_core & passes & above(st.probs, params.tau)
-            return np.flatnonzero(mask), None
-        res, counts = self._adaptive(st, passes, gamma, params.beta, params.adaptive_iterations)
-        # counts > level is exactly p > τ_C and passes, as the energy saw it.
-        mask = c.voxel_core & (counts > res.levels[c.voxel_cube])
-        return np.flatnonzero(mask), res
+            mask, res = c.voxel_core & passes & above(st.probs, params.tau), None
+        else:
+            res, counts = self._adaptive(st, passes, gamma, params.beta, params.adaptive_iterations)
+            # counts > level is exactly p > τ_C and passes, as the energy saw it.
+            mask = c.voxel_core & (counts > res.levels[c.voxel_cube])
+        rows = np.flatnonzero(mask)
+        return rows[kept_rows(c, rows, params.verify_min)], res
 
     def extract(self, params: Params) -> SurfacePoints:
         """The surface points for `params`."""
@@ -197,6 +202,7 @@ class Extractor:
             # Candidates beyond the grid (in a cube's margin) may pull an edge voxel outwards:
             # points stay inside the volume, whose faces lie half a voxel past the outer centres.
             np.clip(idx, -0.5, c.grid_shape.astype(np.float64) - 0.5, out=idx)
+        idx = refined_index(c, rows, idx)
         pts = c.origin[None, :] + idx * c.voxel_size
         return SurfacePoints(
             points=pts,

@@ -17,8 +17,10 @@ import numpy as np
 
 from ..errors import InputError
 
-#: Format version written by save_cache and the only one load_cache accepts.
-CACHE_VERSION = 1
+#: Format version written by save_cache. Version 2 added the verification stage's per-row
+#: arrays (absent when a run did not verify); version 1 files still load, unverified.
+CACHE_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 # key -> dtype it is stored and held as
 _DTYPES = {
@@ -40,6 +42,15 @@ _DTYPES = {
     "voxel_colors": np.uint8,
     "camera_names": np.str_,
     "cube_done": np.bool_,
+}
+# The verification stage's arrays (verification/stage.py): all present or all absent.
+_VERIFY_DTYPES = {
+    "voxel_verified": np.bool_,
+    "voxel_views": np.uint8,
+    "voxel_ncc": np.float16,
+    "voxel_textured": np.bool_,
+    "voxel_moved": np.bool_,
+    "voxel_refined": np.float16,
 }
 _SCALARS = {"version": int, "voxel_size": float, "floor": float, "cube_size": int, "cube_margin": int}
 
@@ -88,6 +99,20 @@ class ResultCache:
     cube_done: np.ndarray | None = None
     """(C,) bool the network ran on the cube (False: another shard's, or rejected early);
     None when built means all."""
+    # The verification stage's result per row (None: the run did not verify).
+    voxel_verified: np.ndarray | None = None
+    """(M,) bool the row was checked in the photos (core rows above the floor at the run's N_v)."""
+    voxel_views: np.ndarray | None = None
+    """(M,) uint8 views that see the row's point: in frame, unoccluded, facing (at most 255)."""
+    voxel_ncc: np.ndarray | None = None
+    """(M,) float16 aggregated zero-mean NCC at the point's final position; −1: not scorable."""
+    voxel_textured: np.ndarray | None = None
+    """(M,) bool the reference patch is textured enough for NCC to mean something."""
+    voxel_moved: np.ndarray | None = None
+    """(M,) bool the point moved to its photo-consistent depth."""
+    voxel_refined: np.ndarray | None = None
+    """(M, 3) float16 the moved point's position in voxels relative to the voxel's centre
+    (0 where it did not move)."""
 
     def __post_init__(self):
         if self.cube_done is None:
@@ -96,8 +121,23 @@ class ResultCache:
             value = getattr(self, f.name)
             if f.name in _SCALARS:
                 setattr(self, f.name, _SCALARS[f.name](np.asarray(value).item()))
+            elif f.name in _VERIFY_DTYPES:
+                if value is not None:
+                    setattr(self, f.name, np.asarray(value, dtype=_VERIFY_DTYPES[f.name]))
             else:
                 setattr(self, f.name, np.asarray(value, dtype=_DTYPES[f.name]))
+
+    @property
+    def verified(self) -> bool:
+        """The run verified its candidates (the voxel_verified … voxel_refined arrays exist)."""
+        return self.voxel_verified is not None
+
+    def set_verification(self, **arrays) -> None:
+        """Set the six verification arrays at once (the keys of _VERIFY_DTYPES)."""
+        if set(arrays) != set(_VERIFY_DTYPES):
+            raise ValueError(f"verification needs exactly {', '.join(_VERIFY_DTYPES)}")
+        for k, v in arrays.items():
+            setattr(self, k, np.asarray(v, dtype=_VERIFY_DTYPES[k]))
 
     @property
     def n_cubes(self) -> int:
@@ -153,6 +193,15 @@ def _shape_problems(c: ResultCache) -> list[str]:
         got = getattr(c, key).shape
         if got != shape:
             out.append(f"{key} has shape {got}, expected {shape}")
+    present = [k for k in _VERIFY_DTYPES if getattr(c, k) is not None]
+    if present and len(present) != len(_VERIFY_DTYPES):
+        out.append(f"verification arrays are incomplete (only {', '.join(present)})")
+    elif present:
+        for key in _VERIFY_DTYPES:
+            shape = (M, 3) if key == "voxel_refined" else (M,)
+            got = getattr(c, key).shape
+            if got != shape:
+                out.append(f"{key} has shape {got}, expected {shape}")
     if c.camera_names.ndim != 1:
         out.append(f"camera_names has shape {c.camera_names.shape}, expected (V,)")
     if out:
@@ -172,7 +221,9 @@ def _shape_problems(c: ResultCache) -> list[str]:
 def save_cache(cache: ResultCache, path: str) -> None:
     """Write `cache` to `path` (an .npz archive) atomically: a temporary file, then a rename."""
     cache.validate()
-    arrays = {f.name: np.asarray(getattr(cache, f.name), dtype=_DTYPES[f.name]) for f in fields(cache)}
+    dtypes = {**_DTYPES, **(_VERIFY_DTYPES if cache.verified else {})}
+    arrays = {k: np.asarray(getattr(cache, k), dtype=t) for k, t in dtypes.items()}
+    arrays["version"] = np.asarray(CACHE_VERSION, np.int64)
     tmp = path + ".tmp.npz"
     try:
         with open(tmp, "wb") as fh:
@@ -195,15 +246,16 @@ def load_cache(path: str) -> ResultCache:
             if "version" not in names:
                 raise InputError(f"{path} is not a SurfaceNet result cache (no 'version' key)")
             version = int(np.asarray(npz["version"]).reshape(()))
-            if version != CACHE_VERSION:
+            if version not in READABLE_VERSIONS:
                 raise InputError(
-                    f"result cache {path} has format version {version}; this add-on reads version "
-                    f"{CACHE_VERSION}: reconstruct again to rebuild it"
+                    f"result cache {path} has format version {version}; this add-on reads versions "
+                    f"{', '.join(map(str, READABLE_VERSIONS))}: reconstruct again to rebuild it"
                 )
             missing = [k for k in _DTYPES if k not in names]
             if missing:
                 raise InputError(f"result cache {path} lacks {', '.join(missing)}")
             raw = {k: npz[k] for k in _DTYPES}
+            raw.update({k: npz[k] for k in _VERIFY_DTYPES if k in names})
     except InputError:
         raise
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, TypeError) as e:
@@ -211,12 +263,13 @@ def load_cache(path: str) -> ResultCache:
     for key in _SCALARS:
         if raw[key].size != 1:
             raise InputError(f"result cache {path}: {key} should be a single value, got shape {raw[key].shape}")
-    for key, dtype in _DTYPES.items():
-        if key in _SCALARS:
+    for key, dtype in {**_DTYPES, **_VERIFY_DTYPES}.items():
+        if key in _SCALARS or key not in raw:
             continue
         kind_ok = np.issubdtype(raw[key].dtype, np.str_) if dtype is np.str_ else raw[key].dtype.kind in "biuf"
         if not kind_ok:
             raise InputError(f"result cache {path}: {key} has dtype {raw[key].dtype}")
+    raw["version"] = CACHE_VERSION  # held as the current format (a version 1 file: unverified)
     cache = ResultCache(**raw)
     problems = _shape_problems(cache)
     if problems:

@@ -68,3 +68,32 @@ def orient_normals(normals: torch.Tensor, towards: torch.Tensor) -> torch.Tensor
     sign = torch.where((normals * towards).sum(1, keepdim=True) < 0, -1.0, 1.0)
     undetermined = normals.norm(dim=1, keepdim=True) < 0.5
     return torch.where(undetermined, towards, normals * sign)
+
+
+def nearest_normals(points: torch.Tensor, sites: torch.Tensor, site_normals: torch.Tensor, voxel_size: float,
+                    radius_vox: int = 2, chunk_size: int = 8192) -> torch.Tensor:
+    """points: (N, 3), sites: (K, 3) with their normals (K, 3) → (N, 3) the normal of a site in
+    the nearest occupied cell within radius_vox voxels of each point (cells searched nearest
+    first); zero where there is none. Candidates below τ borrow the normals of the
+    reconstruction's points: a thick shell of candidates has no plane of its own."""
+    out = torch.zeros_like(points)
+    if not len(sites) or not len(points):
+        return out
+    low = torch.minimum(points.amin(0), sites.amin(0))
+    cells_s = torch.round((sites - low) / voxel_size).long() + radius_vox
+    cells_p = torch.round((points - low) / voxel_size).long() + radius_vox
+    dims = torch.maximum(cells_s.amax(0), cells_p.amax(0)) + radius_vox + 1
+    strides = torch.stack([dims[1] * dims[2], dims[2], torch.ones_like(dims[2])])
+    sorted_keys, order = torch.sort(cells_s @ strides)
+    offs = neighbour_offsets(radius_vox, points.device)
+    offs = offs[torch.argsort((offs * offs).sum(1), stable=True)] @ strides  # nearest cells first
+    keys = cells_p @ strides
+    for a in range(0, len(points), chunk_size):
+        q = keys[a : a + chunk_size, None] + offs
+        pos = torch.searchsorted(sorted_keys, q).clamp_max(len(sites) - 1)
+        found = sorted_keys[pos] == q
+        first = found.float().argmax(1)  # the nearest found offset (0 where none: masked below)
+        hit = found.any(1)
+        idx = order[pos.gather(1, first[:, None])[:, 0]]
+        out[a : a + chunk_size] = torch.where(hit[:, None], site_normals[idx], 0.0)
+    return out

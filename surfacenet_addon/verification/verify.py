@@ -10,13 +10,13 @@ The device is the points' (a tensor's) or the one given; the result's tensors li
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
 
-from ..errors import InputError
-from .normals import estimate_normals, orient_normals
+from ..errors import Cancelled, InputError
+from .normals import estimate_normals, nearest_normals, orient_normals
 from .refine import refine_points
 from .settings import VerificationSettings
 from .views import view_stack
@@ -52,13 +52,20 @@ class Verification:
 
 
 def verify_points(points, cameras, images, voxel_size: float,
-                  settings: VerificationSettings = VerificationSettings(), device=None) -> Verification:
+                  settings: VerificationSettings = VerificationSettings(), device=None,
+                  surface=None, progress=None, cancel=None) -> Verification:
     """Check and refine reconstructed points in the photos.
 
     points: (N, 3) world (numpy or torch); cameras: V geometry.camera.Camera; images: V photos,
     (H, W, 3) RGB or (H, W) grey, uint8 or float in [0, 1], each its camera's size;
     voxel_size: the grid spacing the settings' lengths are counted in. Photos that do not fit
     their cameras raise InputError, with points or without.
+
+    surface: (K, 3) world, the reconstruction the points are checked against (its z-buffers
+    decide occlusion, its PCA normals orient the patches: each point takes the nearest
+    one's); None: the points themselves. With a surface the points are independent of each
+    other and go through in blocks: progress(done, total) after each, and cancel() → True
+    raises Cancelled.
     """
     settings.validate()
     if voxel_size <= 0:
@@ -75,8 +82,30 @@ def verify_points(points, cameras, images, voxel_size: float,
         return _empty(device)
     p = (given - centre).float().to(device)
     chunk = settings.chunk_size
-    normals = estimate_normals(p, voxel_size, settings.normal_radius_vox, chunk)
-    buffers = depth_buffers(views, p, settings.zbuffer_scale, chunk)
+    if surface is None:
+        normals = estimate_normals(p, voxel_size, settings.normal_radius_vox, chunk)
+        buffers = depth_buffers(views, p, settings.zbuffer_scale, chunk)
+        return _verify_block(views, p, given, normals, buffers, voxel_size, settings, device)
+    s = (torch.as_tensor(np.asarray(surface, np.float64)).reshape(-1, 3) - centre).float().to(device)
+    site_normals = estimate_normals(s, voxel_size, settings.normal_radius_vox, chunk) if len(s) else s
+    buffers = depth_buffers(views, s, settings.zbuffer_scale, chunk)
+    block = max(chunk, 16 * chunk)
+    parts = []
+    for a in range(0, len(p), block):
+        if cancel is not None and cancel():
+            raise Cancelled("cancelled")
+        q = p[a : a + block]
+        normals = nearest_normals(q, s, site_normals, voxel_size, settings.normal_radius_vox, chunk)
+        parts.append(_verify_block(views, q, given[a : a + block], normals, buffers, voxel_size, settings, device))
+        if progress is not None:
+            progress(min(a + block, len(p)), len(p))
+    return Verification(*(torch.cat([getattr(v, f.name) for v in parts]) for f in fields(Verification)))
+
+
+def _verify_block(views, p, given, normals, buffers, voxel_size, settings, device) -> Verification:
+    """The points p (relative to the views' origin; given: the same in world float64) with
+    their unoriented normals, against the z-buffers."""
+    chunk = settings.chunk_size
     seen = unoccluded(views, p, buffers, voxel_size, settings.occlusion_tol_vox, settings.zbuffer_scale, chunk)
     normals = orient_normals(normals, mean_view_direction(views, p, seen, chunk))
     visible = seen & facing(views, p, normals, settings.facing_margin, chunk)

@@ -18,10 +18,26 @@ KEYS = {
     "cube_pairs", "cube_pair_weights", "voxel_coords", "voxel_cube", "voxel_core", "voxel_pair_probs",
     "voxel_rays", "voxel_colors", "camera_names", "cube_done",
 }
+VERIFY_KEYS = {"voxel_verified", "voxel_views", "voxel_ncc", "voxel_textured", "voxel_moved", "voxel_refined"}
 
 
 def test_fields_are_exactly_the_architecture_keys():
-    assert {f.name for f in dataclasses.fields(ResultCache)} == KEYS
+    assert {f.name for f in dataclasses.fields(ResultCache)} == KEYS | VERIFY_KEYS
+    with open(os.path.join(os.path.dirname(__file__), "..", "..", "docs", "ARCHITECTURE.md")) as f:
+        doc = f.read()
+    assert all(f"`{k}`" in doc for k in KEYS | VERIFY_KEYS)
+
+
+def test_a_version_1_file_loads_unverified_and_incomplete_verification_is_refused(tmp_path):
+    cache = synthetic_cache(0, cubes=(2, 1, 1), s=6, m=1, P=3)
+    path = str(tmp_path / "old.npz")
+    arrays = {f.name: getattr(cache, f.name) for f in dataclasses.fields(cache) if f.name in KEYS}
+    np.savez(path, **{**arrays, "version": np.int64(1)})
+    back = load_cache(path)
+    assert not back.verified and back.version == CACHE_VERSION and back.n_voxels == cache.n_voxels
+    cache.voxel_views = np.zeros(cache.n_voxels, np.uint8)  # one of six
+    with pytest.raises(InputError, match="incomplete"):
+        cache.validate()
 
 
 def test_round_trip(tmp_path):
@@ -40,7 +56,9 @@ def test_round_trip(tmp_path):
     assert back.version == CACHE_VERSION
     for f in dataclasses.fields(ResultCache):
         a, b = getattr(cache, f.name), getattr(back, f.name)
-        if isinstance(a, np.ndarray):
+        if a is None:
+            assert b is None, f.name
+        elif isinstance(a, np.ndarray):
             assert a.dtype == b.dtype, f.name
             np.testing.assert_array_equal(a, b, err_msg=f.name)
         else:
@@ -91,8 +109,8 @@ def _rewrite(path, out, **changes):
 def test_wrong_version_missing_key_and_bad_shapes(tmp_path):
     good = str(tmp_path / "good.npz")
     save_cache(synthetic_cache(0, cubes=(2, 1, 1), s=6, m=1, P=3), good)
-    with pytest.raises(InputError, match="version 2"):
-        load_cache(_rewrite(good, str(tmp_path / "v2.npz"), version=np.array(2)))
+    with pytest.raises(InputError, match="version 3"):
+        load_cache(_rewrite(good, str(tmp_path / "v3.npz"), version=np.array(3)))
     with pytest.raises(InputError, match="voxel_rays"):
         load_cache(_rewrite(good, str(tmp_path / "nokey.npz"), voxel_rays=None))
     with pytest.raises(InputError, match="not a SurfaceNet result cache"):

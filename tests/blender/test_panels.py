@@ -8,15 +8,21 @@ from blender_helpers import make_fake_backend, ring_scene
 
 
 class FakeLayout:
-    """Records prop/operator/label calls and checks that what they name exists."""
+    """Records prop/operator/label calls (and ("greyed", name) for a prop drawn where a layout
+    is not active) and checks that what they name exists."""
 
-    def __init__(self, log):
+    def __init__(self, log, parent=None):
         self.log = log
-        self.use_property_split = self.use_property_decorate = self.active = self.enabled = False
+        self.parent = parent
+        self.use_property_split = self.use_property_decorate = self.enabled = False
+        self.active = True
         self.scale_y = 1.0
 
     def _child(self, *a, **k):
-        return FakeLayout(self.log)
+        return FakeLayout(self.log, self)
+
+    def _greyed(self) -> bool:
+        return not self.active or (self.parent is not None and self.parent._greyed())
 
     column = row = box = split = column_flow = grid_flow = _child
 
@@ -36,6 +42,8 @@ class FakeLayout:
         else:
             assert name in data.bl_rna.properties, f"{type(data).__name__} has no property {name!r}"
         self.log.append(("prop", name))
+        if self._greyed():
+            self.log.append(("greyed", name))
 
     def operator(self, idname, **k):
         mod, op = idname.split(".")
@@ -64,7 +72,7 @@ def test_main_panel_with_scene(empty_scene, addon, tmp_path):
     assert any("cubes, 4 cameras" in t for t in labels)
     assert any(t.startswith("A voxel spans ") and t.endswith(" px in the photos") for t in labels), labels
     assert ("operator", "surfacenet.reconstruct") in log and ("prop", "visibility_pass") in log
-    assert ("prop", "scene_up") in log
+    assert ("prop", "scene_up") in log and ("prop", "verify") in log
     # without the visibility pass (on by default) the time estimate halves
     empty_scene.surfacenet.voxel_size = 0.01  # enough cubes for a time above zero
 
@@ -80,7 +88,11 @@ def test_main_panel_with_scene(empty_scene, addon, tmp_path):
 def test_settings_panel_offers_every_run_setting(empty_scene, addon):
     log = _draw(bpy.types.SURFACENET_PT_settings, bpy.context)
     names = [n for kind, n in log if kind == "prop"]
-    assert names == ["use_adaptive", "tau", "beta", "gamma", "nv", "subvoxel", "point_radius", "replace_previous"]
+    assert names == ["use_adaptive", "tau", "beta", "gamma", "verify_min", "nv", "subvoxel", "point_radius",
+                     "replace_previous"]
+    assert ("greyed", "verify_min") not in log  # a new scene's runs verify
+    empty_scene.surfacenet.verify = False
+    assert ("greyed", "verify_min") in _draw(bpy.types.SURFACENET_PT_settings, bpy.context)
 
 
 def test_main_panel_without_volume(empty_scene, addon):
@@ -103,7 +115,10 @@ def test_result_panels(empty_scene, addon, prefs, tmp_path):
     assert bpy.types.SURFACENET_PT_result.poll(bpy.context)
     log = _draw(bpy.types.SURFACENET_PT_result, bpy.context)
     names = [n for kind, n in log if kind == "prop"]
-    assert {"tau", "gamma", "use_adaptive", "beta", "nv", "subvoxel"} <= set(names)
+    assert {"tau", "gamma", "use_adaptive", "beta", "nv", "subvoxel", "verify_min"} <= set(names)
+    assert ("greyed", "verify_min") in log  # the fake worker's cache holds no verification
+    bpy.context.active_object.surfacenet.verified = True
+    assert ("greyed", "verify_min") not in _draw(bpy.types.SURFACENET_PT_result, bpy.context)
     assert any(n.startswith('["Socket_') for n in names)  # the point radius
     assert ("operator", "surfacenet.export_ply") in log
     log = _draw(bpy.types.SURFACENET_PT_evaluate, bpy.context)

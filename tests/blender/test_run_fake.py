@@ -97,6 +97,58 @@ def test_live_subvoxel_toggle(fake_result, addon):
     assert np.allclose(lattice_index(), moved, atol=1e-3)
 
 
+def test_live_verification(fake_result, addon, tmp_path):
+    """On a cache that holds the verification stage's results the Verification slider
+    re-extracts: a verified row is kept iff some view sees it and it is untextured, moved or
+    scores at least the threshold (unverified rows stay); a moved row lies at its refined
+    position."""
+    from importlib import import_module
+
+    pkg = addon.__name__ + ".surfacenet_addon"
+    result_cache = import_module(pkg + ".io.result_cache")
+    extract_surface = import_module(pkg + ".extraction.surface_extraction").extract_surface
+    live, ro = addon.operators.live, addon.operators.result_object
+    obj, s = fake_result, fake_result.surfacenet
+    assert s.verified is False
+    with live.suspended():
+        s.gamma, s.verify_min = 0.0, -1.0  # no thinning: whether a row is a point is its own matter
+    cache = result_cache.load_cache(obj[ro.CACHE_KEY])
+    rows = extract_surface(cache, live.params_of(s)).rows  # before verification
+    M = cache.n_voxels
+    rng = np.random.default_rng(1)
+    verified = rng.random(M) < 0.9
+    views = np.where(rng.random(M) < 0.1, 0, rng.integers(1, 6, M))
+    textured = rng.random(M) < 0.6
+    moved = rng.random(M) < 0.15
+    refined = np.where(moved[:, None], rng.uniform(-0.4, 0.4, (M, 3)), 0.0)
+    cache.set_verification(voxel_verified=verified, voxel_views=views, voxel_ncc=rng.uniform(-1, 1, M),
+                           voxel_textured=textured, voxel_moved=moved, voxel_refined=refined)
+    path = str(tmp_path / "verified.npz")
+    result_cache.save_cache(cache, path)
+    obj[ro.CACHE_KEY] = path
+    bpy.ops.surfacenet.refresh()
+    assert s.verified
+
+    def by_the_rule(threshold):
+        r = rows
+        ok = (views[r] > 0) & (~textured[r] | moved[r] | (cache.voxel_ncc[r] >= threshold))
+        return int(np.count_nonzero(~verified[r] | ok))
+
+    low = len(obj.data.vertices)
+    assert low == s.point_count == by_the_rule(-1.0) < len(rows)  # what no view sees goes even at -1
+    s.verify_min = 0.5  # a float16, float32 and float64 alike: no rounding at the threshold
+    assert len(obj.data.vertices) == s.point_count == by_the_rule(0.5) < low
+    surf = extract_surface(cache, live.params_of(s))
+    np.testing.assert_allclose(ro.get_points(obj.data)[0], surf.points, atol=1e-6)
+    m = moved[surf.rows] & verified[surf.rows]
+    assert m.any()
+    at = cache.origin + (cache.voxel_coords[surf.rows[m]] + cache.voxel_refined[surf.rows[m]].astype(np.float64)) \
+        * cache.voxel_size
+    np.testing.assert_allclose(surf.points[m], at, atol=1e-6)
+    s.verify_min = -1.0
+    assert len(obj.data.vertices) == low
+
+
 def test_cache_gone(fake_result, addon):
     obj = fake_result
     path = obj["surfacenet_cache"]

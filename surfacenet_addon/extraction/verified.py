@@ -1,0 +1,41 @@
+"""The verification threshold: which of a verified cache's rows stay points, and where.
+
+The verification stage (verification/stage.py) stores per candidate row how many views see
+its point, its patch's NCC in the photos, whether the patch is textured and whether the point
+moved to its photo-consistent depth. The rule, live with the τ slider:
+
+    a verified row stays a point iff some view sees it, and its patch is untextured (NCC says
+    nothing there), or it moved (its peak scored at least the stage's ncc_min), or its NCC is
+    at least verify_min.
+
+Unverified rows (another N_v's, or a cache without verification) are kept as extracted.
+
+numpy only: Blender's Python imports this module too.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..io.result_cache import ResultCache
+
+
+def kept_rows(cache: ResultCache, rows: np.ndarray, verify_min: float) -> np.ndarray:
+    """(len(rows),) bool: the rows the verification threshold keeps (all of them where the
+    cache has no verification)."""
+    if not cache.verified:
+        return np.ones(len(rows), bool)
+    seen = cache.voxel_views[rows] > 0
+    good = ~cache.voxel_textured[rows] | cache.voxel_moved[rows] | (cache.voxel_ncc[rows] >= np.float16(verify_min))
+    return ~cache.voxel_verified[rows] | (seen & good)
+
+
+def refined_index(cache: ResultCache, rows: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """index: (len(rows), 3) float64 grid positions of the rows' points (voxel units) →
+    the same with the moved rows at their refined positions."""
+    if not cache.verified:
+        return index
+    moved = cache.voxel_moved[rows] & cache.voxel_verified[rows]
+    if moved.any():
+        index = index.copy()
+        index[moved] = cache.voxel_coords[rows[moved]] + cache.voxel_refined[rows[moved]].astype(np.float64)
+    return index
