@@ -14,6 +14,8 @@ one run. One run (`run_once`) goes through named stages, each timed for the repo
    checking the candidates' memory after each batch;
 5. cache (`assemble_cache`) and extraction with the job's τ, γ, β, N_v;
 6. report (`run_report`).
+After the run(s), `verify_run` checks the cache's candidates in the photos
+(verification/stage.py) and extracts the points again with the verification threshold.
 `write_outputs` writes the points, the cache and the report as one set.
 """
 from __future__ import annotations

@@ -6,7 +6,9 @@ network's own position, among them); a parabola through the best step and its tw
 neighbours gives the sub-step peak. A point moves only when the peak lies inside the range
 (a peak on its edge may belong to another surface), its aggregated NCC reaches ncc_min and
 its reference patch has texture (NCC on a flat patch is noise): otherwise it keeps the
-network's position.
+network's position. A flat reference patch is not searched at all (most of the stage's time
+is the search, and a smooth object's patches are mostly flat): it keeps its position and
+scores −1.
 """
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ class Refinement:
     moved: torch.Tensor
     """(N,) bool: the point moved."""
     score: torch.Tensor
-    """(N,) aggregated NCC at the given position; −1 where it cannot be scored."""
+    """(N,) aggregated NCC at the given position; −1 where it cannot be scored (flat included)."""
     peak_score: torch.Tensor
     """(N,) the highest aggregated NCC along the search; −1 where it cannot be scored."""
     offset_vox: torch.Tensor
@@ -63,11 +65,12 @@ def parabolic_peak(scores: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, to
 
 def depth_scores(views: ViewStack, points: torch.Tensor, normals: torch.Tensor, reference: torch.Tensor,
                  sources: torch.Tensor, source_ok: torch.Tensor, offsets: torch.Tensor,
-                 settings: VerificationSettings) -> tuple[torch.Tensor, torch.Tensor]:
+                 settings: VerificationSettings, patches=None) -> tuple[torch.Tensor, torch.Tensor]:
     """One chunk: points, normals (C, 3); reference (C,); sources, source_ok (C, M); offsets
     (S,) world distances along the reference ray → scores (C, S) aggregated NCC (−1 where
-    unscorable) and texture (C,) of the reference patch (0 where it leaves the image)."""
-    uv, ref_values, ref_ok = reference_patches(views, points, reference, settings.patch_size)
+    unscorable) and texture (C,) of the reference patch (0 where it leaves the image).
+    patches: reference_patches' result for these points, when the caller has it."""
+    uv, ref_values, ref_ok = patches or reference_patches(views, points, reference, settings.patch_size)
     rays, lam = plane_distances(views, points, normals, reference, uv, offsets)
     centre = views.centres[reference.clamp_min(0)]
     ncc, ok = [], []
@@ -89,9 +92,16 @@ def refine_points(views: ViewStack, points: torch.Tensor, normals: torch.Tensor,
     for a in range(0, max(len(points), 1), settings.chunk_size):  # one empty chunk for no points
         p, n, vis = (x[a : a + settings.chunk_size] for x in (points, normals, visible))
         ref = reference_views(views, p, n, vis)
-        src, src_ok = source_views(views, p, n, vis, ref, settings.max_source_views,
-                                   settings.angle_min_deg, settings.angle_max_deg)
-        scores, texture = depth_scores(views, p, n, ref, src, src_ok, steps * voxel_size, settings)
+        uv, ref_values, ref_ok = reference_patches(views, p, ref, settings.patch_size)
+        texture = torch.where(ref_ok, patch_texture(ref_values), 0.0)
+        scores = torch.full((len(p), len(steps)), -1.0, device=p.device)
+        todo = torch.nonzero(texture >= settings.texture_min)[:, 0]
+        if len(todo):
+            q, m, r = p[todo], n[todo], ref[todo]
+            src, src_ok = source_views(views, q, m, vis[todo], r, settings.max_source_views,
+                                       settings.angle_min_deg, settings.angle_max_deg)
+            scores[todo] = depth_scores(views, q, m, r, src, src_ok, steps * voxel_size, settings,
+                                        (uv[todo], ref_values[todo], ref_ok[todo]))[0]
         pos, peak, interior = parabolic_peak(scores)
         moved = interior & (peak >= settings.ncc_min) & (texture >= settings.texture_min)
         offset = torch.where(moved, (pos - middle) * settings.step_vox, 0.0)

@@ -2,7 +2,9 @@
 
 Lengths are in voxels of the run's grid, so one set of defaults serves every scene scale.
 The defaults are those of the probe that measured the stage (F +0.06 to +0.21 on every scene
-at 640×480, 24–50 views, voxels of 2–4 px).
+at 640×480, 24–50 views, voxels of 2–4 px), but for a coarser search over fewer source views
+(steps of 0.4 voxel, 6 views, the best 4): on the suite's dev half it gives the same F as 0.2,
+8 and 5 for about a fifth of the stage's time (docs/MODEL_CARD.md, "Verification").
 """
 from __future__ import annotations
 
@@ -19,16 +21,16 @@ class VerificationSettings:
     """Edge of the square patch, in reference-view pixels (odd)."""
     search_vox: float = 4.0
     """Half-range of the depth search along the reference ray."""
-    step_vox: float = 0.2
+    step_vox: float = 0.4
     """Step of the depth search; a parabola through the peak and its neighbours refines it."""
     ncc_min: float = 0.8
     """Peak aggregated NCC a point needs before it is moved."""
     texture_min: float = 0.01
     """Grey standard deviation (full scale 1) of the reference patch a point needs before it
     is moved: NCC on a flat patch is noise."""
-    top_k: int = 5
+    top_k: int = 4
     """The aggregated NCC is the mean of this many best source views."""
-    max_source_views: int = 8
+    max_source_views: int = 6
     """Source views scored per point (the most head-on of those in the angle range)."""
     min_source_views: int = 2
     """Fewer scorable source views than this: score −1, the point stays where it is."""

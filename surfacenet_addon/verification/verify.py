@@ -82,20 +82,21 @@ def verify_points(points, cameras, images, voxel_size: float,
         return _empty(device)
     p = (given - centre).float().to(device)
     chunk = settings.chunk_size
+    big = max(chunk, 8192)  # the normals' and z-buffers' per-point work is small: larger chunks
     if surface is None:
-        normals = estimate_normals(p, voxel_size, settings.normal_radius_vox, chunk)
-        buffers = depth_buffers(views, p, settings.zbuffer_scale, chunk)
+        normals = estimate_normals(p, voxel_size, settings.normal_radius_vox, big)
+        buffers = depth_buffers(views, p, settings.zbuffer_scale, big)
         return _verify_block(views, p, given, normals, buffers, voxel_size, settings, device)
     s = (torch.as_tensor(np.asarray(surface, np.float64)).reshape(-1, 3) - centre).float().to(device)
-    site_normals = estimate_normals(s, voxel_size, settings.normal_radius_vox, chunk) if len(s) else s
-    buffers = depth_buffers(views, s, settings.zbuffer_scale, chunk)
+    site_normals = estimate_normals(s, voxel_size, settings.normal_radius_vox, big) if len(s) else s
+    buffers = depth_buffers(views, s, settings.zbuffer_scale, big)
     block = max(chunk, 16 * chunk)
     parts = []
     for a in range(0, len(p), block):
         if cancel is not None and cancel():
             raise Cancelled("cancelled")
         q = p[a : a + block]
-        normals = nearest_normals(q, s, site_normals, voxel_size, settings.normal_radius_vox, chunk)
+        normals = nearest_normals(q, s, site_normals, voxel_size, settings.normal_radius_vox, big)
         parts.append(_verify_block(views, q, given[a : a + block], normals, buffers, voxel_size, settings, device))
         if progress is not None:
             progress(min(a + block, len(p)), len(p))
@@ -105,7 +106,7 @@ def verify_points(points, cameras, images, voxel_size: float,
 def _verify_block(views, p, given, normals, buffers, voxel_size, settings, device) -> Verification:
     """The points p (relative to the views' origin; given: the same in world float64) with
     their unoriented normals, against the z-buffers."""
-    chunk = settings.chunk_size
+    chunk = max(settings.chunk_size, 8192)  # the depth search (refine_points) chunks by chunk_size
     seen = unoccluded(views, p, buffers, voxel_size, settings.occlusion_tol_vox, settings.zbuffer_scale, chunk)
     normals = orient_normals(normals, mean_view_direction(views, p, seen, chunk))
     visible = seen & facing(views, p, normals, settings.facing_margin, chunk)

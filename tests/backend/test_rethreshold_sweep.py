@@ -80,3 +80,23 @@ def test_temperature_reweighting_is_the_softmax_at_the_new_temperature():
                     taus=(0.6,), gammas=(0.6,), nvs=(2, 3), temperature_ratios=(1.0, float("inf")))
     assert {(r["nv"], r["temperature_ratio"]) for r in rows} == {(2, 1.0), (3, 1.0), (2, float("inf")), (3, float("inf"))}
     assert max(rows, key=lambda r: r["f"])["nv"] == 3
+
+
+def test_the_verification_threshold_sweeps_from_the_cache_and_off_leaves_it_out():
+    cache, ref = _scene(3, 0.6, 0.6)
+    M = cache.n_voxels
+    rng = np.random.default_rng(4)
+    cache.set_verification(voxel_verified=np.ones(M, bool), voxel_views=np.ones(M), voxel_ncc=rng.uniform(-1, 1, M),
+                           voxel_textured=np.ones(M, bool), voxel_moved=np.zeros(M, bool),
+                           voxel_refined=np.zeros((M, 3)))
+    rows = RS.sweep({"a_dev0": ("floating", cache, ref, ref)}, taus=(0.6,), gammas=(0.6,),
+                    verify_mins=RS.parse_verify("off,-1,0.5"))
+    by = {r["verify_min"]: r for r in rows}
+    assert set(by) == {None, -1.0, 0.5}
+    assert by[None]["f"] == pytest.approx(1.0) and by[None]["points"] == by[-1.0]["points"]  # all seen, none moved
+    n = len(extract_surface(cache, Params(tau=0.6, gamma=0.6, nv=cache.n_pairs, verify_min=0.5)).points)
+    assert by[0.5]["points"] == n < by[None]["points"] and by[0.5]["recall"] < 1.0
+    assert cache.verified  # the given cache is left as it was
+    assert "off" in RS.format_sweep(rows, "shipped")
+    with pytest.raises(ValueError, match="--sweep-verify"):
+        RS.parse_verify("0.3,2")
