@@ -11,7 +11,7 @@ says which), 3 cancelled (Ctrl+C, SIGTERM or SIGHUP: the worker is stopped and i
 removed), 1 an internal error. The outputs (--out, --mesh, --save) are checked before the run
 (surfacenet_addon/io/output_paths.py): never an input of the run, a link, a folder or a device.
 
-Options --tau, --gamma, --beta/--adaptive, --nv, --[no-]subvoxel, --verify-min, --[no-]verify,
+Options --tau, --gamma, --beta/--adaptive, --nv, --[no-]subvoxel, --verify-min, --verify-share, --[no-]verify,
 --voxel-size, --cube-size override the scene's SurfaceNet settings; --out writes the points as
 PLY, --mesh PATH builds the result's mesh object (the panel's Mesh option) and writes it as
 PLY, --save the .blend with the point object (and mesh object) in it.
@@ -77,6 +77,7 @@ def parse_args(args: list[str]) -> argparse.Namespace:
                    help="check every point in the photos, moving it to its photo-consistent depth or dropping it "
                         "(default: the panel's Verify in Photos, on in a new scene)")
     p.add_argument("--verify-min", type=float, help=scene_help("verify_min"))
+    p.add_argument("--verify-share", type=float, help=scene_help("verify_share"))
     p.add_argument("--selected-only", action="store_true", help="only the cameras selected in the file")
     p.add_argument("--visibility-pass", action=argparse.BooleanOptionalAction, default=None,
                    help="run twice, the second run's view pairs from the views that see the first run's points "
@@ -100,6 +101,7 @@ def parse_args(args: list[str]) -> argparse.Namespace:
         ("--beta", a.beta, lambda v: v >= 0, "≥ 0"),
         ("--nv", a.nv, lambda v: v >= 1, "≥ 1"),
         ("--verify-min", a.verify_min, lambda v: -1 <= v <= 1, "in [-1, 1]"),
+        ("--verify-share", a.verify_share, lambda v: 0 <= v <= 1, "in [0, 1]"),
     ):
         if value is not None and not (value == value and ok(value)):
             p.error(f"{name} must be {allowed}, got {value:g}")
@@ -226,7 +228,7 @@ def scene_options(addon, scene, args: argparse.Namespace):
     elif args.adaptive:
         beta = beta if beta is not None else run_config.ADAPTIVE_BETA
     overrides = {"tau": args.tau, "gamma": args.gamma, "nv": args.nv, "subvoxel": args.subvoxel,
-                 "verify_min": args.verify_min}
+                 "verify_min": args.verify_min, "verify_share": args.verify_share}
     cfg_run.params = dataclasses.replace(p, beta=beta, **{k: v for k, v in overrides.items() if v is not None})
     opts.selected_only = opts.selected_only or args.selected_only
     if args.visibility_pass is not None:

@@ -100,6 +100,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(0)
     moved = rng.random(M) < 0.3
     cache.set_verification(voxel_verified=cache.voxel_core, voxel_views=rng.integers(0, 6, M),
+                           voxel_frames=np.full(M, 8),
                            voxel_ncc=rng.uniform(-1, 1, M), voxel_textured=rng.random(M) < 0.8, voxel_moved=moved,
                            voxel_refined=np.where(moved[:, None], rng.uniform(-1, 1, (M, 3)), 0.0))
     cache.voxel_pair_probs[:] = 0.9

@@ -96,6 +96,7 @@ def params_of(settings) -> Params:
         nv=int(settings.nv),
         subvoxel=bool(settings.subvoxel),
         verify_min=float(settings.verify_min),
+        verify_share=float(settings.verify_share),
     )
 
 

@@ -29,6 +29,10 @@ _VERIFY_MIN = dict(name="Verification",
                                "moved to a better depth; points no view sees are dropped at any value "
                                "(-1 keeps every seen point; a run without Verify in Photos ignores it)",
                    default=Params.verify_min, min=-1.0, max=1.0)
+_VERIFY_SHARE = dict(name="Seen by", description="Share of the photos framing a point that must see it (not hidden "
+                                                 "behind the reconstruction's own surface, facing them); a run "
+                                                 "without Verify in Photos ignores it",
+                     default=Params.verify_share, min=0.0, max=1.0, subtype="FACTOR")
 
 
 def _volume_poll(self, obj):
@@ -109,6 +113,7 @@ class SurfaceNetSceneSettings(bpy.types.PropertyGroup):
     nv: IntProperty(**_NV)
     subvoxel: BoolProperty(**_SUBVOXEL)
     verify_min: FloatProperty(**_VERIFY_MIN)
+    verify_share: FloatProperty(**_VERIFY_SHARE)
     eval_reference: PointerProperty(
         name="Reference", type=bpy.types.Object, poll=_reference_poll,
         description="Mesh the result is compared with by Evaluate (accuracy and completeness)",
@@ -133,6 +138,7 @@ class SurfaceNetResultSettings(bpy.types.PropertyGroup):
     nv: IntProperty(update=_upd, **_NV)
     subvoxel: BoolProperty(update=_upd, **_SUBVOXEL)
     verify_min: FloatProperty(update=_upd, **_VERIFY_MIN)
+    verify_share: FloatProperty(update=_upd, **_VERIFY_SHARE)
     use_mesh: BoolProperty(
         name="Mesh", update=_upd_mesh, default=False,
         description="Also show the surface as a mesh, a second object beside the points: the iso-surface of the "

@@ -196,7 +196,7 @@ def finish_run(scene, prepared: PreparedRun, outcome: worker_client.Outcome, vie
     with live.suspended():
         s = obj.surfacenet
         s.tau, s.gamma, s.nv = params.tau, params.gamma, params.nv
-        s.subvoxel, s.verify_min = params.subvoxel, params.verify_min
+        s.subvoxel, s.verify_min, s.verify_share = params.subvoxel, params.verify_min, params.verify_share
         s.use_adaptive = params.beta is not None
         if params.beta is not None:
             s.beta = params.beta
@@ -223,8 +223,9 @@ def worker_points(prepared: PreparedRun, outcome: worker_client.Outcome, params)
     try:
         with open(outcome.done["report"]) as f:
             ran = json.load(f)["params"]
-        if (ran["tau"], ran["gamma"], ran["beta"], ran["nv"], ran["subvoxel"], ran["verify_min"]) != (
-                params.tau, params.gamma, params.beta, params.nv, params.subvoxel, params.verify_min):
+        if (ran["tau"], ran["gamma"], ran["beta"], ran["nv"], ran["subvoxel"], ran["verify_min"],
+                ran["verify_share"]) != (params.tau, params.gamma, params.beta, params.nv, params.subvoxel,
+                                         params.verify_min, params.verify_share):
             return None
         points, colors, _normals = read_ply(outcome.done["ply"])
     except (KeyError, TypeError, ValueError, OSError, SurfaceNetError):

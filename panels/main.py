@@ -158,6 +158,7 @@ def _draw_params(layout, s, verifies: bool) -> None:
     sub = col.column()
     sub.active = verifies
     sub.prop(s, "verify_min", slider=True)
+    sub.prop(s, "verify_share", slider=True)
     col.prop(s, "nv")
     col.prop(s, "subvoxel")
 

@@ -100,6 +100,7 @@ def _add_threshold_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--beta", type=_number(float, "--beta", 0), **kw("beta"))
     p.add_argument("--adaptive", action="store_true", help=f"adaptive threshold with β = {ADAPTIVE_BETA:g}")
     p.add_argument("--verify-min", type=_number(float, "--verify-min", -1, 1), **kw("verify_min"))
+    p.add_argument("--verify-share", type=_number(float, "--verify-share", 0, 1), **kw("verify_share"))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -319,7 +320,8 @@ def cmd_reconstruct(a) -> int:
         print("a shard runs without the visibility pass (it needs the whole first pass); "
               "compare the merged result with a --no-visibility-pass run", file=sys.stderr)
     config = RunConfig(
-        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=nv, subvoxel=a.subvoxel, verify_min=a.verify_min),
+        params=Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=nv, subvoxel=a.subvoxel, verify_min=a.verify_min,
+                      verify_share=a.verify_share),
         cube_size=a.cube_size, device=a.device, precision=a.precision, threads=a.threads, weights=a.weights,
         view_pair_weights=a.view_pair_weights, method=a.method, pairs=a.pairs, fusion=a.fusion,
         rejection=a.rejection, visibility_pass=visibility_pass,
@@ -366,7 +368,7 @@ def cmd_merge(a) -> int:
     cache = merge_caches([load_cache(p) for p in a.parts])
     beta = a.beta if a.beta is not None else (ADAPTIVE_BETA if a.adaptive else None)
     params = Params(tau=a.tau, gamma=a.gamma, beta=beta, nv=a.nv or cache.n_pairs, subvoxel=a.subvoxel,
-                    verify_min=a.verify_min)
+                    verify_min=a.verify_min, verify_share=a.verify_share)
     params.validate()
     surface = extract_surface(cache, params)
     mesh_path = _check_mesh_output(a.mesh, paths) if a.mesh else None

@@ -12,7 +12,7 @@ job.json (version 2; version 1 files, without the fields marked *, still load):
      "outputs": {"ply": "points.ply", "cache": "result.npz", "report": "report.json"},
      the RunConfig:
      "tau": 0.6, "gamma": 0.6, "beta": null | 6.0, "nv": 5, "adaptive_iterations"*: 8,
-     "subvoxel": true, "verify_min"*: 0.3, "cube_size": 32, "device": "auto", "precision"*: "auto",
+     "subvoxel": true, "verify_min"*: 0.3, "verify_share"*: 0.0, "cube_size": 32, "device": "auto", "precision"*: "auto",
      "threads"*: null, "weights": null | path, "view_pair_weights"*: null | path,
      "method"*: "surfacenet", "pairs"*: "learned", "fusion"*: "learned", "rejection"*: true,
      "visibility_pass": true, "first_pass_nv"*: 2 | null (N_v), "skip_empty": false, "backdrop_hull"*: true, "verify"*: true,

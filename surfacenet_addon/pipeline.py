@@ -542,7 +542,7 @@ def run_report(job: Job, plan: RunPlan, rt: Runtime, chosen: ChosenPairs, loop: 
         "voxel_size": grid.voxel_size,
         "cube_size": job.cube_size,
         "params": {"tau": p.tau, "gamma": p.gamma, "beta": p.beta, "nv": chosen.nv, "subvoxel": p.subvoxel,
-                   "verify_min": p.verify_min},
+                   "verify_min": p.verify_min, "verify_share": p.verify_share},
         **rt.runtime.describe(),
         "devices": rt.devices,
         "threads": rt.threads,

@@ -71,6 +71,12 @@ class Params:
     """Verification threshold (extraction/verified.py): where the run verified its candidates,
     a point that no view sees, or whose textured patch scores below this in the photos and did
     not move to a better depth, is not a point."""
+    verify_share: float = setting(0.0, "verification's visibility share in [0, 1]: a point that fewer than this "
+                                       "share of the views holding it in their frame see (hidden behind the "
+                                       "reconstruction's own surface, or facing away) is dropped")
+    """Where the run verified: the share of the views whose frame holds a point that must see it
+    (extraction/verified.py); the network's thick shell and what lies inside closed objects are
+    hidden from most of the views that frame them."""
 
     def validate(self) -> None:
         if not 0.0 < self.tau < 1.0:
@@ -85,6 +91,8 @@ class Params:
             raise InputError(f"adaptive_iterations must be at least 1, got {self.adaptive_iterations}")
         if not -1.0 <= self.verify_min <= 1.0:
             raise InputError(f"verify_min must lie in [-1, 1], got {self.verify_min}")
+        if not 0.0 <= self.verify_share <= 1.0:
+            raise InputError(f"verify_share must lie in [0, 1], got {self.verify_share}")
 
 
 @dataclass

@@ -62,7 +62,7 @@ def at_temperature(cache, ratio: float):
 
 def unverified(cache):
     """The cache without its verification stage's arrays (a --no-verify run's cache)."""
-    return dataclasses.replace(cache, voxel_verified=None, voxel_views=None, voxel_ncc=None, voxel_textured=None,
+    return dataclasses.replace(cache, voxel_verified=None, voxel_views=None, voxel_frames=None, voxel_ncc=None, voxel_textured=None,
                                voxel_moved=None, voxel_refined=None)
 
 
@@ -80,7 +80,7 @@ def parse_verify(text: str) -> tuple:
 
 
 def sweep(scenes: dict, taus=TAUS, gammas=GAMMAS, nv: int | None = None, log=None, nvs=None,
-          temperature_ratios=(1.0,), verify_mins=()) -> list[dict]:
+          temperature_ratios=(1.0,), verify_mins=(), verify_shares=()) -> list[dict]:
     """scenes: {name: (kind, cache, seen, surface)} (a ResultCache and the two
     validation.Reference of the scene) → one row per (N_v, temperature ratio, τ, γ): {"tau",
     "gamma", "nv", "temperature_ratio", "f", "precision", "recall" (means over the scenes, at
@@ -88,7 +88,7 @@ def sweep(scenes: dict, taus=TAUS, gammas=GAMMAS, nv: int | None = None, log=Non
     nv: the pairs fused per voxel (None: each cache's own count), or nvs, several;
     temperature_ratios: T / T0 of the fusion weights (at_temperature); verify_mins: verification
     thresholds (None: without verification; empty: the product's threshold on the caches as
-    they are)."""
+    they are); verify_shares: visibility shares (empty: the product's)."""
     from surfacenet_addon.extraction.surface_extraction import Extractor
     from surfacenet_addon.run_config import Params
 
@@ -98,17 +98,20 @@ def sweep(scenes: dict, taus=TAUS, gammas=GAMMAS, nv: int | None = None, log=Non
     for ratio, nv_i, vmin in itertools.product(temperature_ratios, nvs or (nv,), verify_mins or (Params.verify_min,)):
         extractors = {name: Extractor(at_temperature(unverified(cache) if vmin is None else cache, ratio))
                       for name, (_, cache, _, _) in scenes.items()}
-        rows += _sweep_thresholds(scenes, extractors, taus, gammas, nv_i, ratio, vmin, log, Params)
+        for share in ((None,) if vmin is None else verify_shares or (Params.verify_share,)):
+            rows += _sweep_thresholds(scenes, extractors, taus, gammas, nv_i, ratio, (vmin, share), log, Params)
     return sorted(rows, key=lambda r: -r["f"])
 
 
-def _sweep_thresholds(scenes, extractors, taus, gammas, nv, ratio, vmin, log, Params) -> list[dict]:
+def _sweep_thresholds(scenes, extractors, taus, gammas, nv, ratio, verify, log, Params) -> list[dict]:
     rows = []
+    vmin, share = verify
     for tau, gamma in itertools.product(taus, gammas):
         per_scene, pr, points = {}, [], 0
         for name, (kind, cache, seen, surface) in scenes.items():
             n = cache.n_pairs if nv is None else min(nv, cache.n_pairs)
-            params = Params(tau=tau, gamma=gamma, nv=n, verify_min=-1.0 if vmin is None else vmin)
+            params = Params(tau=tau, gamma=gamma, nv=n, verify_min=-1.0 if vmin is None else vmin,
+                            verify_share=0.0 if share is None else share)
             pts = extractors[name].extract(params).points
             m = V.measure(pts, seen, surface=surface)
             per_scene[name] = float(m["fscore_1vox"])
@@ -118,12 +121,13 @@ def _sweep_thresholds(scenes, extractors, taus, gammas, nv, ratio, vmin, log, Pa
         for name, (kind, *_rest) in scenes.items():
             kinds.setdefault(kind, []).append(per_scene[name])
         rows.append({"tau": tau, "gamma": gamma, "nv": nv, "temperature_ratio": ratio, "verify_min": vmin,
+                     "verify_share": share,
                      "f": float(np.mean(list(per_scene.values()))),
                      "precision": float(np.nanmean([p for p, _ in pr])), "recall": float(np.mean([r for _, r in pr])),
                      "kinds": {k: float(np.mean(v)) for k, v in kinds.items()}, "per_scene": per_scene,
                      "points": points})
         if log:
-            log(f"sweep N_v {nv} T/T0 {ratio:g} verify {vmin} τ {tau:g} γ {gamma:g}: F {rows[-1]['f']:.3f}")
+            log(f"sweep N_v {nv} T/T0 {ratio:g} verify {vmin}/{share} τ {tau:g} γ {gamma:g}: F {rows[-1]['f']:.3f}")
     return rows
 
 
@@ -146,13 +150,14 @@ def load_scenes(suite: str, out: str, kinds: dict, method: str) -> dict:
 def format_sweep(rows: list[dict], method: str, top: int = 8) -> str:
     """The best `top` rows as a table: τ, γ, mean F, F per kind, points."""
     kinds = [k for k in suite_spec.KINDS if k in rows[0]["kinds"]]
-    head = f"{'N_v':>3} {'T/T0':>5} {'verif':>5} {'τ':>5} {'γ':>5} {'P':>6} {'R':>6} {'F':>6}  " + " ".join(f"{k[:9]:>9}" for k in kinds) + f" {'points':>8}"
+    head = f"{'N_v':>3} {'T/T0':>5} {'verif':>5} {'share':>5} {'τ':>5} {'γ':>5} {'P':>6} {'R':>6} {'F':>6}  " + " ".join(f"{k[:9]:>9}" for k in kinds) + f" {'points':>8}"
     lines = [f"Re-thresholded caches of {method} ({len(rows[0]['per_scene'])} scenes), best {min(top, len(rows))} "
              f"of {len(rows)} settings", head]
     for r in rows[:top]:
         nv = "own" if r.get("nv") is None else str(r["nv"])
         vmin = "off" if r.get("verify_min", 0) is None else f"{r.get('verify_min', float('nan')):.2f}"
-        lines.append(f"{nv:>3} {r.get('temperature_ratio', 1.0):5g} {vmin:>5} {r['tau']:5.2f} {r['gamma']:5.2f} "
+        share = "off" if r.get("verify_share", 0) is None else f"{r.get('verify_share', float('nan')):.2f}"
+        lines.append(f"{nv:>3} {r.get('temperature_ratio', 1.0):5g} {vmin:>5} {share:>5} {r['tau']:5.2f} {r['gamma']:5.2f} "
                      f"{r.get('precision', float('nan')):6.3f} "
                      f"{r.get('recall', float('nan')):6.3f} {r['f']:6.3f}  "
                      + " ".join(f"{r['kinds'][k]:9.3f}" for k in kinds) + f" {r['points']:8d}")

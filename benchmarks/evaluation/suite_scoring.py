@@ -524,12 +524,15 @@ def main(argv=None) -> int:
                    help="fusion temperatures of --sweep, as ratios to the shipped one (inf: the plain mean)")
     p.add_argument("--sweep-verify", default="", metavar="LIST",
                    help="verification thresholds of --sweep ('off': without verification; default: the product's)")
+    p.add_argument("--sweep-share", default="", metavar="LIST",
+                   help="verification visibility shares of --sweep (default: the product's)")
     a = p.parse_args(argv)
     try:
         taus, gammas = RS.parse_values(a.sweep_tau, "--sweep-tau"), RS.parse_values(a.sweep_gamma, "--sweep-gamma")
         nvs = tuple(int(v) for v in a.sweep_nv.split(",") if v.strip()) or None
         ratios = tuple(float(v) for v in a.sweep_temperature.split(",") if v.strip())
         verify_mins = RS.parse_verify(a.sweep_verify)
+        verify_shares = RS.parse_values(a.sweep_share, "--sweep-share") if a.sweep_share else ()
         if (nvs and min(nvs) < 1) or not ratios or min(ratios) <= 0:
             raise ValueError("--sweep-nv: whole numbers ≥ 1; --sweep-temperature: numbers > 0")
     except ValueError as e:
@@ -573,7 +576,7 @@ def main(argv=None) -> int:
                 print(f"\nno result caches of {method} to re-threshold", file=sys.stderr)
                 continue
             rows = RS.sweep(scenes, taus, gammas, settings["nv"], nvs=nvs, temperature_ratios=ratios,
-                            verify_mins=verify_mins)
+                            verify_mins=verify_mins, verify_shares=verify_shares)
             print("\n" + RS.format_sweep(rows, method))
             print(f"wrote {RS.write_sweep(rows, os.path.abspath(a.out), method)}", file=sys.stderr)
     print(f"\n{len(summary['scenes'])} scenes in {time.perf_counter() - t0:.0f} s; wrote "

@@ -189,7 +189,7 @@ class Extractor:
             # counts > level is exactly p > τ_C and passes, as the energy saw it.
             mask = c.voxel_core & (counts > res.levels[c.voxel_cube])
         rows = np.flatnonzero(mask)
-        return rows[kept_rows(c, rows, params.verify_min)], res
+        return rows[kept_rows(c, rows, params.verify_min, params.verify_share)], res
 
     def extract(self, params: Params) -> SurfacePoints:
         """The surface points for `params`."""

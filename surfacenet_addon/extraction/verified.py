@@ -4,9 +4,10 @@ The verification stage (verification/stage.py) stores per candidate row how many
 its point, its patch's NCC in the photos, whether the patch is textured and whether the point
 moved to its photo-consistent depth. The rule, live with the τ slider:
 
-    a verified row stays a point iff some view sees it, and its patch is untextured (NCC says
-    nothing there), or it moved (its peak scored at least the stage's ncc_min), or its NCC is
-    at least verify_min.
+    a verified row stays a point iff some view sees it, and at least verify_share of the views
+    whose frame holds it see it (not hidden behind the run's own surface, facing them), and its
+    patch is untextured (NCC says nothing there), or it moved (its peak scored at least the
+    stage's ncc_min), or its NCC is at least verify_min.
 
 Unverified rows (another N_v's, or a cache without verification) are kept as extracted.
 
@@ -19,12 +20,14 @@ import numpy as np
 from ..io.result_cache import ResultCache
 
 
-def kept_rows(cache: ResultCache, rows: np.ndarray, verify_min: float) -> np.ndarray:
-    """(len(rows),) bool: the rows the verification threshold keeps (all of them where the
+def kept_rows(cache: ResultCache, rows: np.ndarray, verify_min: float, verify_share: float = 0.0) -> np.ndarray:
+    """(len(rows),) bool: the rows the verification thresholds keep (all of them where the
     cache has no verification)."""
     if not cache.verified:
         return np.ones(len(rows), bool)
-    seen = cache.voxel_views[rows] > 0
+    views = cache.voxel_views[rows]
+    # views ≥ share · frames in float32 (uint8 counts, exact), at least one view
+    seen = (views > 0) & (views.astype(np.float32) >= np.float32(verify_share) * cache.voxel_frames[rows])
     good = ~cache.voxel_textured[rows] | cache.voxel_moved[rows] | (cache.voxel_ncc[rows] >= np.float16(verify_min))
     return ~cache.voxel_verified[rows] | (seen & good)
 

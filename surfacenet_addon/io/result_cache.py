@@ -47,6 +47,7 @@ _DTYPES = {
 _VERIFY_DTYPES = {
     "voxel_verified": np.bool_,
     "voxel_views": np.uint8,
+    "voxel_frames": np.uint8,
     "voxel_ncc": np.float16,
     "voxel_textured": np.bool_,
     "voxel_moved": np.bool_,
@@ -104,6 +105,8 @@ class ResultCache:
     """(M,) bool the row was checked in the photos (core rows above the floor at the run's N_v)."""
     voxel_views: np.ndarray | None = None
     """(M,) uint8 views that see the row's point: in frame, unoccluded, facing (at most 255)."""
+    voxel_frames: np.ndarray | None = None
+    """(M,) uint8 views that hold the row's point in their frame, seen or not (at most 255)."""
     voxel_ncc: np.ndarray | None = None
     """(M,) float16 aggregated zero-mean NCC at the point's final position; −1: not scorable."""
     voxel_textured: np.ndarray | None = None
@@ -133,7 +136,7 @@ class ResultCache:
         return self.voxel_verified is not None
 
     def set_verification(self, **arrays) -> None:
-        """Set the six verification arrays at once (the keys of _VERIFY_DTYPES)."""
+        """Set the seven verification arrays at once (the keys of _VERIFY_DTYPES)."""
         if set(arrays) != set(_VERIFY_DTYPES):
             raise ValueError(f"verification needs exactly {', '.join(_VERIFY_DTYPES)}")
         for k, v in arrays.items():

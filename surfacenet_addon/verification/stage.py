@@ -1,9 +1,9 @@
 """The verification stage of a run: every candidate the τ slider can reach, checked in the
 photos and stored in the result cache (ResultCache.voxel_verified … voxel_refined).
 
-The candidates are the cache's core rows whose fused probability at the run's N_v reaches
-the cache's floor (rows that only another N_v lifts above it stay unverified and are kept
-as extracted). Each is checked at its sub-voxel position against the run's own points (its
+The candidates are the cache's core rows that some τ down to the cache's floor and some γ
+from GAMMA_FLOOR up make points at the run's N_v (rows that only another N_v, or a γ below
+GAMMA_FLOOR, makes points stay unverified and are kept as extracted). Each is checked at its sub-voxel position against the run's own points (its
 z-buffers and normals: verify_points' surface), in the job's photos at full resolution. The
 threshold that turns the result into points is the extraction's (extraction/verified.py), so
 the panel's Verification slider needs no second run.
@@ -17,14 +17,23 @@ import torch
 
 from ..extraction.surface_extraction import Extractor
 from ..io.result_cache import ResultCache
+from ..run_config import Params
 from .settings import VerificationSettings
 from .verify import verify_points
 
 
+#: The smallest γ whose points are verified. Below it ray pooling keeps most of the band a
+#: cube's pairs see (on a facade of the dev half 2.5× the candidates at γ 0.2), and the
+#: stage's time follows the candidates.
+GAMMA_FLOOR = 0.2
+
+
 def candidate_rows(ex: Extractor, nv: int) -> np.ndarray:
-    """The rows the stage checks: core rows with a fused probability at the floor or above."""
+    """The rows the stage checks: the points of τ = the cache's floor, γ = GAMMA_FLOOR."""
     c = ex.cache
-    return np.flatnonzero(c.voxel_core & (ex.fused(nv) >= np.float32(c.floor)))
+    if c.verified:
+        raise ValueError("the cache is verified already")
+    return ex.surface_rows(Params(tau=c.floor, gamma=GAMMA_FLOOR, nv=nv))[0]
 
 
 def verify_cache(cache: ResultCache, surface_points: np.ndarray, cameras, images, nv: int, subvoxel: bool = True,
@@ -51,6 +60,7 @@ def verify_cache(cache: ResultCache, surface_points: np.ndarray, cameras, images
     full = {
         "voxel_verified": np.zeros(M, bool),
         "voxel_views": np.zeros(M, np.uint8),
+        "voxel_frames": np.zeros(M, np.uint8),
         "voxel_ncc": np.full(M, -1.0, np.float16),
         "voxel_textured": np.zeros(M, bool),
         "voxel_moved": np.zeros(M, bool),
@@ -58,6 +68,7 @@ def verify_cache(cache: ResultCache, surface_points: np.ndarray, cameras, images
     }
     full["voxel_verified"][rows] = True
     full["voxel_views"][rows] = np.minimum(v.view_count.cpu().numpy(), 255)
+    full["voxel_frames"][rows] = np.minimum(v.frame_count.cpu().numpy(), 255)
     full["voxel_ncc"][rows] = score
     full["voxel_textured"][rows] = v.texture.cpu().numpy() >= settings.texture_min
     full["voxel_moved"][rows] = moved

@@ -20,7 +20,7 @@ from .normals import estimate_normals, nearest_normals, orient_normals
 from .refine import refine_points
 from .settings import VerificationSettings
 from .views import view_stack
-from .visibility import depth_buffers, facing, mean_view_direction, unoccluded
+from .visibility import depth_buffers, facing, framed, mean_view_direction, unoccluded
 
 
 @dataclass(frozen=True)
@@ -33,6 +33,8 @@ class Verification:
     """(N,) bool: the point moved to its photo-consistent depth."""
     view_count: torch.Tensor
     """(N,) int64 views that see the point: in frame, unoccluded and facing."""
+    frame_count: torch.Tensor
+    """(N,) int64 views that hold the point in their frame (seen or not)."""
     score: torch.Tensor
     """(N,) aggregated NCC at the given position; −1 where it cannot be scored."""
     peak_score: torch.Tensor
@@ -112,14 +114,14 @@ def _verify_block(views, p, given, normals, buffers, voxel_size, settings, devic
     visible = seen & facing(views, p, normals, settings.facing_margin, chunk)
     r = refine_points(views, p, normals, visible, voxel_size, settings)
     positions = (given + (r.positions - p).cpu().double()).float().to(device)
-    return Verification(positions=positions, moved=r.moved, view_count=visible.sum(1), score=r.score,
-                        peak_score=r.peak_score, offset_vox=r.offset_vox, texture=r.texture,
-                        reference=r.reference, normals=normals)
+    return Verification(positions=positions, moved=r.moved, view_count=visible.sum(1),
+                        frame_count=framed(views, p, chunk), score=r.score, peak_score=r.peak_score,
+                        offset_vox=r.offset_vox, texture=r.texture, reference=r.reference, normals=normals)
 
 
 def _empty(device) -> Verification:
     f = torch.zeros(0, device=device)
     i = torch.zeros(0, dtype=torch.int64, device=device)
     return Verification(positions=torch.zeros(0, 3, device=device),
-                        moved=torch.zeros(0, dtype=torch.bool, device=device), view_count=i, score=f,
+                        moved=torch.zeros(0, dtype=torch.bool, device=device), view_count=i, frame_count=i, score=f,
                         peak_score=f, offset_vox=f, texture=f, reference=i, normals=torch.zeros(0, 3, device=device))

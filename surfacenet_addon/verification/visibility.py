@@ -42,6 +42,15 @@ def depth_buffers(views: ViewStack, points: torch.Tensor, scale: float = 0.25,
     return -F.max_pool2d(-buf.view(V, 1, Hb, Wb), 3, stride=1, padding=1)[:, 0]
 
 
+def framed(views: ViewStack, points: torch.Tensor, chunk_size: int = 8192) -> torch.Tensor:
+    """points: (N, 3) → (N,) int64 how many views hold each point in their frame (in front)."""
+    out = torch.empty(len(points), dtype=torch.int64, device=points.device)
+    for a in range(0, len(points), chunk_size):
+        uv, depth = project_all(views, points[a : a + chunk_size])
+        out[a : a + chunk_size] = in_frame(views, uv, depth).sum(0)
+    return out
+
+
 def unoccluded(views: ViewStack, points: torch.Tensor, buffers: torch.Tensor, voxel_size: float,
                tol_vox: float = 8.0, scale: float = 0.25, chunk_size: int = 8192) -> torch.Tensor:
     """points: (N, 3); buffers: depth_buffers(views, ..., scale) → (N, V) bool: in the view's

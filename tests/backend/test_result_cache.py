@@ -18,7 +18,7 @@ KEYS = {
     "cube_pairs", "cube_pair_weights", "voxel_coords", "voxel_cube", "voxel_core", "voxel_pair_probs",
     "voxel_rays", "voxel_colors", "camera_names", "cube_done",
 }
-VERIFY_KEYS = {"voxel_verified", "voxel_views", "voxel_ncc", "voxel_textured", "voxel_moved", "voxel_refined"}
+VERIFY_KEYS = {"voxel_verified", "voxel_views", "voxel_frames", "voxel_ncc", "voxel_textured", "voxel_moved", "voxel_refined"}
 
 
 def test_fields_are_exactly_the_architecture_keys():

@@ -86,7 +86,8 @@ def test_the_verification_threshold_sweeps_from_the_cache_and_off_leaves_it_out(
     cache, ref = _scene(3, 0.6, 0.6)
     M = cache.n_voxels
     rng = np.random.default_rng(4)
-    cache.set_verification(voxel_verified=np.ones(M, bool), voxel_views=np.ones(M), voxel_ncc=rng.uniform(-1, 1, M),
+    cache.set_verification(voxel_verified=np.ones(M, bool), voxel_views=np.ones(M), voxel_frames=np.full(M, 2),
+                           voxel_ncc=rng.uniform(-1, 1, M),
                            voxel_textured=np.ones(M, bool), voxel_moved=np.zeros(M, bool),
                            voxel_refined=np.zeros((M, 3)))
     rows = RS.sweep({"a_dev0": ("floating", cache, ref, ref)}, taus=(0.6,), gammas=(0.6,),
@@ -98,5 +99,10 @@ def test_the_verification_threshold_sweeps_from_the_cache_and_off_leaves_it_out(
     assert by[0.5]["points"] == n < by[None]["points"] and by[0.5]["recall"] < 1.0
     assert cache.verified  # the given cache is left as it was
     assert "off" in RS.format_sweep(rows, "shipped")
+    # every point seen by half the views that frame it: a share above a half drops them all
+    rows = RS.sweep({"a_dev0": ("floating", cache, ref, ref)}, taus=(0.6,), gammas=(0.6,), verify_mins=(-1.0,),
+                    verify_shares=(0.5, 0.6))
+    by = {r["verify_share"]: r for r in rows}
+    assert by[0.5]["points"] == by[None if False else 0.5]["points"] > 0 and by[0.6]["points"] == 0
     with pytest.raises(ValueError, match="--sweep-verify"):
         RS.parse_verify("0.3,2")

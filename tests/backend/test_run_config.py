@@ -27,7 +27,8 @@ def _through_json(job: Job, tmp_path) -> Job:
 def test_every_setting_survives_job_json(tmp_path):
     """Not one default: each field is set to something else, and comes back from job.json."""
     config = RunConfig(
-        params=Params(tau=0.55, gamma=0.4, beta=3.5, nv=3, adaptive_iterations=5, subvoxel=False, verify_min=-0.2),
+        params=Params(tau=0.55, gamma=0.4, beta=3.5, nv=3, adaptive_iterations=5, subvoxel=False, verify_min=-0.2,
+                      verify_share=0.4),
         cube_size=64, device="cuda:1", precision="bf16", threads=3, weights="/w.pt", view_pair_weights="/vp.pt",
         method="photo-consistency", pairs="geometric", fusion="mean", rejection=False, visibility_pass=False,
         first_pass_nv=3, skip_empty=True, backdrop_hull=False, up="-x", match_footprint=False, shard=(1, 3), cubes_per_batch=2,

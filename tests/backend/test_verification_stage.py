@@ -10,7 +10,7 @@ from surfacenet_addon.extraction.surface_extraction import Extractor, extract_su
 from surfacenet_addon.extraction.verified import kept_rows
 from surfacenet_addon.io.result_cache import ResultCache, load_cache, save_cache
 from surfacenet_addon.job import Params
-from surfacenet_addon.verification.stage import candidate_rows, verify_cache
+from surfacenet_addon.verification.stage import GAMMA_FLOOR, candidate_rows, verify_cache
 
 from test_verification_scene import one_thread  # noqa: F401 (a fixture)
 from test_verification_scene import sphere_scene
@@ -42,7 +42,7 @@ def sphere_cache() -> tuple[ResultCache, np.ndarray]:
         voxel_size=vs, floor=0.46, origin=np.full(3, LOW), grid_shape=np.full(3, n), cube_size=n, cube_margin=0,
         cube_origins=np.zeros((1, 3)), cube_pairs=np.array([[[0, 1]]]), cube_pair_weights=np.ones((1, 1)),
         voxel_coords=g[rows], voxel_cube=np.zeros(M), voxel_core=np.ones(M, bool),
-        voxel_pair_probs=np.full((M, 1), 0.9), voxel_rays=np.zeros((M, 2)), voxel_colors=np.zeros((M, 3)),
+        voxel_pair_probs=np.full((M, 1), 0.9), voxel_rays=np.arange(2 * M).reshape(M, 2), voxel_colors=np.zeros((M, 3)),
         camera_names=np.array([c.name for c in sphere_scene().cameras]))
     return cache, shell[rows].astype(int)
 
@@ -86,13 +86,21 @@ def test_the_stage_puts_the_surface_back_and_removes_the_shell():
 def test_the_threshold_is_live_and_minus_one_keeps_every_seen_point():
     cache, labels, _, _ = verified_sphere()
     ex = Extractor(cache)
-    counts = [len(ex.extract(Params(tau=0.5, gamma=0.0, nv=1, subvoxel=False, verify_min=t))) for t in (-1.0, 0.3, 0.9)]
+    counts = [len(ex.extract(Params(tau=0.5, gamma=0.0, nv=1, subvoxel=False, verify_min=t, verify_share=0.0)))
+              for t in (-1.0, 0.3, 0.9)]
     assert counts[0] >= counts[1] >= counts[2] and counts[0] > counts[2]
     seen = cache.voxel_views > 0
     assert counts[0] == int(seen.sum())
     rows = np.arange(cache.n_voxels)
     rule = seen & (~cache.voxel_textured | cache.voxel_moved | (cache.voxel_ncc >= np.float16(0.9)))
     assert np.array_equal(kept_rows(cache, rows, 0.9), rule)
+    # the share: views that see a point over the views that frame it (16 cameras around: about
+    # a third of them see a point of the sphere, all 16 frame it)
+    assert (cache.voxel_frames == 16).mean() > 0.95 and 3 <= np.median(cache.voxel_views) <= 8
+    share = cache.voxel_views.astype(float) / cache.voxel_frames
+    for t in (0.2, 0.4):
+        want = rule & (share >= t - 1e-6)
+        assert np.array_equal(kept_rows(cache, rows, 0.9, t), want) and want.sum() < rule.sum()
 
 
 def test_verification_survives_save_and_load_and_an_unverified_cache_is_unchanged(tmp_path):
@@ -101,7 +109,7 @@ def test_verification_survives_save_and_load_and_an_unverified_cache_is_unchange
     save_cache(cache, path)
     back = load_cache(path)
     assert back.verified and back.version == 2
-    for k in ("voxel_verified", "voxel_views", "voxel_ncc", "voxel_textured", "voxel_moved", "voxel_refined"):
+    for k in ("voxel_verified", "voxel_views", "voxel_frames", "voxel_ncc", "voxel_textured", "voxel_moved", "voxel_refined"):
         assert np.array_equal(getattr(back, k), getattr(cache, k)), k
     assert np.allclose(extract_surface(back, ALL).points, Extractor(cache).extract(ALL).points)
     plain, _ = sphere_cache()
@@ -110,9 +118,10 @@ def test_verification_survives_save_and_load_and_an_unverified_cache_is_unchange
     assert not load_cache(path).verified
 
 
-def test_candidates_are_the_core_rows_at_the_floor():
+def test_candidates_are_the_core_rows_at_the_floor_and_the_smallest_gamma():
     cache, _ = sphere_cache()
     cache.voxel_pair_probs[:5] = 0.3  # below the floor
     cache.voxel_core[5:10] = False
     rows = candidate_rows(Extractor(cache), 1)
-    assert len(rows) == cache.n_voxels - 10 and rows.min() == 10
+    want, _ = Extractor(cache).surface_rows(Params(tau=cache.floor, gamma=GAMMA_FLOOR, nv=1))
+    assert np.array_equal(rows, want) and rows.min() >= 10 and len(rows) <= cache.n_voxels - 10

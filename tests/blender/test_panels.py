@@ -88,8 +88,8 @@ def test_main_panel_with_scene(empty_scene, addon, tmp_path):
 def test_settings_panel_offers_every_run_setting(empty_scene, addon):
     log = _draw(bpy.types.SURFACENET_PT_settings, bpy.context)
     names = [n for kind, n in log if kind == "prop"]
-    assert names == ["use_adaptive", "tau", "beta", "gamma", "verify_min", "nv", "subvoxel", "point_radius",
-                     "replace_previous"]
+    assert names == ["use_adaptive", "tau", "beta", "gamma", "verify_min", "verify_share", "nv", "subvoxel",
+                     "point_radius", "replace_previous"]
     assert ("greyed", "verify_min") not in log  # a new scene's runs verify
     empty_scene.surfacenet.verify = False
     assert ("greyed", "verify_min") in _draw(bpy.types.SURFACENET_PT_settings, bpy.context)

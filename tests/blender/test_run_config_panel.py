@@ -24,6 +24,7 @@ def test_a_new_scenes_settings_are_the_run_configurations_defaults(empty_scene, 
     assert (int(s.cube_size), s.visibility_pass, s.scene_up) == (d.cube_size, d.visibility_pass, d.up)
     assert s.backdrop_hull is d.backdrop_hull is True
     assert s.verify is d.verify is True and abs(s.verify_min - d.params.verify_min) < 1e-6
+    assert abs(s.verify_share - d.params.verify_share) < 1e-6
     result = bpy.data.objects.new("not_a_result", None).surfacenet
     assert abs(result.verify_min - d.params.verify_min) < 1e-6 and result.verified is False
 
@@ -33,14 +34,15 @@ def test_the_job_file_holds_the_scenes_run_configuration(empty_scene, addon, tmp
     s = empty_scene.surfacenet
     s.tau, s.gamma, s.nv, s.use_adaptive, s.beta = 0.55, 0.4, 3, True, 2.5
     s.subvoxel, s.visibility_pass, s.scene_up, s.backdrop_hull = False, False, "-y", False
-    s.verify, s.verify_min = False, -0.25
+    s.verify, s.verify_min, s.verify_share = False, -0.25, 0.5
     reconstruct = addon.operators.reconstruct
     cfg = addon.operators.preferences.backend_config(bpy.context)
     cfg.python = make_fake_backend(Path(cfg.resolved_cache_dir()), "done")
     prepared = reconstruct.prepare_job(empty_scene, reconstruct.options_from_scene(empty_scene), cfg)
     job = import_module(addon.__name__ + ".surfacenet_addon.job").load_job(os.path.join(prepared.job_dir, "job.json"))
     rc = import_module(addon.__name__ + ".surfacenet_addon.run_config")
-    want = rc.RunConfig(params=rc.Params(tau=0.55, gamma=0.4, beta=2.5, nv=3, subvoxel=False, verify_min=-0.25),
+    want = rc.RunConfig(params=rc.Params(tau=0.55, gamma=0.4, beta=2.5, nv=3, subvoxel=False, verify_min=-0.25,
+                                         verify_share=0.5),
                         visibility_pass=False, backdrop_hull=False, verify=False, up="-y", device=cfg.device,
                         weights=cfg.weights)
     got = job.config
@@ -77,8 +79,9 @@ def test_the_batch_scripts_options_override_the_scenes_run_configuration(empty_s
         return batch.scene_options(addon, empty_scene, batch.parse_args(list(args))).config
 
     assert config() == scene and scene.verify is True and scene.params.verify_min == 0.25
-    got = config("--no-verify", "--verify-min", "-0.5")
-    assert got == scene.replaced(verify=False, params=dataclasses.replace(scene.params, verify_min=-0.5))
+    got = config("--no-verify", "--verify-min", "-0.5", "--verify-share", "0.75")
+    assert got == scene.replaced(verify=False, params=dataclasses.replace(scene.params, verify_min=-0.5,
+                                                                          verify_share=0.75))
     s.verify = False
     assert config().verify is False and config("--verify").verify is True
     with pytest.raises(SystemExit) as e:

@@ -111,7 +111,7 @@ def test_live_verification(fake_result, addon, tmp_path):
     obj, s = fake_result, fake_result.surfacenet
     assert s.verified is False
     with live.suspended():
-        s.gamma, s.verify_min = 0.0, -1.0  # no thinning: whether a row is a point is its own matter
+        s.gamma, s.verify_min, s.verify_share = 0.0, -1.0, 0.2  # no thinning: whether a row is a point is its own matter
     cache = result_cache.load_cache(obj[ro.CACHE_KEY])
     rows = extract_surface(cache, live.params_of(s)).rows  # before verification
     M = cache.n_voxels
@@ -121,7 +121,7 @@ def test_live_verification(fake_result, addon, tmp_path):
     textured = rng.random(M) < 0.6
     moved = rng.random(M) < 0.15
     refined = np.where(moved[:, None], rng.uniform(-0.4, 0.4, (M, 3)), 0.0)
-    cache.set_verification(voxel_verified=verified, voxel_views=views, voxel_ncc=rng.uniform(-1, 1, M),
+    cache.set_verification(voxel_verified=verified, voxel_views=views, voxel_frames=np.full(M, 5), voxel_ncc=rng.uniform(-1, 1, M),
                            voxel_textured=textured, voxel_moved=moved, voxel_refined=refined)
     path = str(tmp_path / "verified.npz")
     result_cache.save_cache(cache, path)
@@ -129,9 +129,9 @@ def test_live_verification(fake_result, addon, tmp_path):
     bpy.ops.surfacenet.refresh()
     assert s.verified
 
-    def by_the_rule(threshold):
+    def by_the_rule(threshold, share=0.2):  # 5 views frame every row here
         r = rows
-        ok = (views[r] > 0) & (~textured[r] | moved[r] | (cache.voxel_ncc[r] >= threshold))
+        ok = (views[r] > 0) & (views[r] >= share * 5 - 1e-6) & (~textured[r] | moved[r] | (cache.voxel_ncc[r] >= threshold))
         return int(np.count_nonzero(~verified[r] | ok))
 
     low = len(obj.data.vertices)
@@ -146,6 +146,10 @@ def test_live_verification(fake_result, addon, tmp_path):
         * cache.voxel_size
     np.testing.assert_allclose(surf.points[m], at, atol=1e-6)
     s.verify_min = -1.0
+    assert len(obj.data.vertices) == low
+    s.verify_share = 0.6  # the Seen by slider: 3 of the 5 views
+    assert len(obj.data.vertices) == by_the_rule(-1.0, 0.6) < low
+    s.verify_share = 0.2
     assert len(obj.data.vertices) == low
 
 
