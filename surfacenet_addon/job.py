@@ -11,8 +11,8 @@ job.json (version 2; version 1 files, without the fields marked *, still load):
      "bbox": [x0, y0, z0, x1, y1, z1], "voxel_size": v, "views": null | [names],
      "outputs": {"ply": "points.ply", "cache": "result.npz", "report": "report.json"},
      the RunConfig:
-     "tau": 0.6, "gamma": 0.6, "beta": null | 6.0, "nv": 5, "adaptive_iterations"*: 8,
-     "subvoxel": true, "verify_min"*: 0.3, "verify_share"*: 0.0, "cube_size": 32, "device": "auto", "precision"*: "auto",
+     "tau": 0.55, "gamma": 0.6, "beta": null | 6.0, "nv": 5, "adaptive_iterations"*: 8,
+     "subvoxel": true, "verify_min"*: 0.5, "verify_share"*: 0.0, "cube_size": 32, "device": "auto", "precision"*: "auto",
      "threads"*: null, "weights": null | path, "view_pair_weights"*: null | path,
      "method"*: "surfacenet", "pairs"*: "learned", "fusion"*: "learned", "rejection"*: true,
      "visibility_pass": true, "first_pass_nv"*: 2 | null (N_v), "skip_empty": false, "backdrop_hull"*: true, "verify"*: true,

@@ -48,10 +48,11 @@ def setting(default, help: str, kind=None, choices=None, serialised: bool = True
 class Params:
     """Post-processing parameters: all of them can change without re-running the network."""
 
-    # τ and γ were chosen on the validation suite's dev half (docs/MODEL_CARD.md, "Defaults"):
-    # F@1 voxel 0.573 at the old τ 0.7, γ 0.8 (chosen on three small Cycles scenes) against 0.660
-    # here, on its 12 scenes.
-    tau: float = setting(0.6, "probability threshold τ, in (0, 1)")
+    # τ, γ and the verification threshold were chosen together on 14 scenes of the dev half of
+    # the suite at users' scale (docs/MODEL_CARD.md, "Verification"): F@1 voxel 0.574 there,
+    # against 0.495 for τ 0.6, γ 0.6 without verification; verified, a lower τ proposes more and
+    # the photos keep what they confirm.
+    tau: float = setting(0.55, "probability threshold τ, in (0, 1)")
     """Probability threshold τ (used when beta is None)."""
     gamma: float = setting(0.6, "ray-pooling vote ratio γ, in [0, 1] (0: no thinning)")
     """Ray-pooling vote ratio γ in [0, 1]; 0 disables thinning."""
@@ -65,7 +66,7 @@ class Params:
                                    "point's 3×3×3 neighbourhood); --no-subvoxel gives voxel centres")
     """Move each point to the probability-weighted centre of its 3×3×3 neighbourhood
     (subvoxel.py); False gives voxel centres, the paper's output."""
-    verify_min: float = setting(0.3, "verification threshold in [-1, 1]: a point whose textured patch matches "
+    verify_min: float = setting(0.5, "verification threshold in [-1, 1]: a point whose textured patch matches "
                                      "the photos worse than this (zero-mean NCC) is dropped; -1 keeps every point "
                                      "some view sees (a run without verification ignores it)")
     """Verification threshold (extraction/verified.py): where the run verified its candidates,

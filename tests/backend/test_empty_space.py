@@ -52,9 +52,10 @@ def test_a_coarse_pass_skips_empty_cubes_and_keeps_the_surface(tmp_path):
     rest finds the full run's surface points."""
     job = tiny_scene(tmp_path, voxel_size=0.06)
     job.bbox = np.asarray(job.bbox, float) + [0, 0, 0, 2.0, 0, 0.6]
-    full = reconstruct(job.with_config(threads=1))
+    # without verification: its photos' check depends on which points the run found around them
+    full = reconstruct(job.with_config(threads=1, verify=False))
     job.skip_empty = True
-    fast = reconstruct(job.with_config(threads=1, coarse=CoarsePass(pad=5.0)))
+    fast = reconstruct(job.with_config(threads=1, coarse=CoarsePass(pad=5.0), verify=False))
     cp = fast.report["coarse_pass"]
     skipped = fast.report["cubes_empty_coarse"]
     assert skipped > 0 and fast.report["cubes_processed"] + skipped == full.report["cubes_processed"]

@@ -107,11 +107,11 @@ def test_a_scene_whose_up_is_another_axis_gives_the_upright_scenes_surface(tmp_p
     job = tiny_scene(tmp_path)
     centre, half = (job.bbox[:3] + job.bbox[3:]) / 2, 26 * job.voxel_size
     job.bbox = np.concatenate([centre - half, centre + half])
-    upright = reconstruct(job.with_config(threads=1, precision="fp32"))
+    upright = reconstruct(job.with_config(threads=1, precision="fp32", verify=False))
     assert upright.report["network_up"] == "+z" and len(upright.surface.points) > 200
     for up in ("-x", "-z"):
         turned, Q = turn_world(job, up)
-        rec = reconstruct(turned.with_config(threads=1, precision="fp32"))
+        rec = reconstruct(turned.with_config(threads=1, precision="fp32", verify=False))
         assert rec.report["network_up"] == up
         dist, _ = cKDTree(rec.surface.points).query(upright.surface.points @ Q.T)
         # the same points; sub-voxel offsets, summed in another order and kept as float16,
@@ -120,7 +120,7 @@ def test_a_scene_whose_up_is_another_axis_gives_the_upright_scenes_surface(tmp_p
         assert abs(len(rec.surface.points) - len(upright.surface.points)) <= 0.01 * len(upright.surface.points)
         # the network left in the grid's frame sees the turned scene on its side: another surface
         turned.up = "+z"
-        side = reconstruct(turned.with_config(threads=1, precision="fp32"))
+        side = reconstruct(turned.with_config(threads=1, precision="fp32", verify=False))
         dist, _ = cKDTree(side.surface.points).query(upright.surface.points @ Q.T)
         assert (dist < 1e-6 * job.voxel_size).mean() < 0.9
 

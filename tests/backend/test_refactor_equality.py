@@ -25,10 +25,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 REFERENCE = os.path.join(ROOT, "tests", "data", "refactor_reference.npz")
 
 CASES = {
-    # the defaults of then; τ, γ and the first run's pairs have changed since, so they are written out
-    "default": ["reconstruct", "{scene}", "--tau", "0.7", "--gamma", "0.8", "--first-pass-nv", "5",
+    # the defaults of then; τ, γ, the first run's pairs and the verification stage have changed
+    # since, so they are written out
+    "default": ["reconstruct", "{scene}", "--tau", "0.7", "--gamma", "0.8", "--first-pass-nv", "5", "--no-verify",
                 "--out", "{out}/default.ply", "--mesh", "{out}/default_mesh.ply"],
-    "one_run": ["reconstruct", "{scene}", "--no-visibility-pass", "--nv", "3", "--tau", "0.6", "--gamma", "0.8",
+    "one_run": ["reconstruct", "{scene}", "--no-visibility-pass", "--nv", "3", "--tau", "0.6", "--gamma", "0.8", "--no-verify",
                 "--out", "{out}/one_run.ply"],
     "merge": ["merge", "{out}/default.npz", "--tau", "0.5", "--gamma", "0.6", "--adaptive",
               "--out", "{out}/merge.ply"],

@@ -27,7 +27,7 @@ def _through_json(job: Job, tmp_path) -> Job:
 def test_every_setting_survives_job_json(tmp_path):
     """Not one default: each field is set to something else, and comes back from job.json."""
     config = RunConfig(
-        params=Params(tau=0.55, gamma=0.4, beta=3.5, nv=3, adaptive_iterations=5, subvoxel=False, verify_min=-0.2,
+        params=Params(tau=0.45, gamma=0.4, beta=3.5, nv=3, adaptive_iterations=5, subvoxel=False, verify_min=-0.2,
                       verify_share=0.4),
         cube_size=64, device="cuda:1", precision="bf16", threads=3, weights="/w.pt", view_pair_weights="/vp.pt",
         method="photo-consistency", pairs="geometric", fusion="mean", rejection=False, visibility_pass=False,
@@ -40,7 +40,7 @@ def test_every_setting_survives_job_json(tmp_path):
     assert all(getattr(config.params, f.name) != getattr(Params(), f.name) for f in dataclasses.fields(Params))
     again = _through_json(_job(config), tmp_path)
     assert again.config == config
-    assert again.params.tau == 0.55 and again.cube_size == 64 and again.up == "-x"  # the Job's shortcuts
+    assert again.params.tau == 0.45 and again.cube_size == 64 and again.up == "-x"  # the Job's shortcuts
 
 
 def test_a_version_1_job_file_loads_with_the_defaults(tmp_path):

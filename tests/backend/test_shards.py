@@ -19,7 +19,7 @@ def test_three_shards_merge_to_the_single_run(tmp_path):
     job.params.tau, job.params.gamma = 0.5, 0.5
     assert job.visibility_pass is False  # shards run one pass (the CLI turns the pass off)
     opts = dict(cubes_per_batch=1, threads=2)
-    single = reconstruct(job.with_config(**opts))
+    single = reconstruct(job.with_config(verify=False, **opts))  # a shard does not verify
     parts = [reconstruct(job.with_config(shard=(i, 3), **opts)) for i in range(3)]
     assert sum(p.report["cubes_processed"] for p in parts) == single.report["cubes_processed"]
     assert sum(p.cache.n_voxels for p in parts) == single.cache.n_voxels

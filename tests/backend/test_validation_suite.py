@@ -139,7 +139,7 @@ def test_cached_results_are_found_by_key_here_or_in_a_sibling(tmp_path):
     assert S.result_key("photo-consistency", "abc", "j")["weights_sha256"] is None
     # other settings are another result, and so is another first run of the visibility pass
     assert S.find_cached(str(out), "floating_dev0", "shipped",
-                         S.result_key("shipped", "abc", "job1", S.run_settings(tau=0.55))) is None
+                         S.result_key("shipped", "abc", "job1", S.run_settings(tau=0.45))) is None
     assert S.result_key("shipped", "abc", "job1", S.run_settings(args=[])) == key
     # results of other code are not reused
     assert S.find_cached(str(out), "floating_dev0", "shipped",

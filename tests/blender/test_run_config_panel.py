@@ -20,7 +20,7 @@ def test_a_new_scenes_settings_are_the_run_configurations_defaults(empty_scene, 
     # Blender's float properties are float32: equal to float32 precision.
     assert abs(s.tau - d.params.tau) < 1e-6 and abs(s.gamma - d.params.gamma) < 1e-6
     assert (s.nv, s.subvoxel, s.use_adaptive) == (d.params.nv, d.params.subvoxel, d.params.beta is not None)
-    assert abs(s.tau - 0.6) < 1e-6 and abs(s.beta - rc.ADAPTIVE_BETA) < 1e-6
+    assert abs(s.tau - d.params.tau) < 1e-6 and abs(s.beta - rc.ADAPTIVE_BETA) < 1e-6
     assert (int(s.cube_size), s.visibility_pass, s.scene_up) == (d.cube_size, d.visibility_pass, d.up)
     assert s.backdrop_hull is d.backdrop_hull is True
     assert s.verify is d.verify is True and abs(s.verify_min - d.params.verify_min) < 1e-6
