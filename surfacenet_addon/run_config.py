@@ -49,7 +49,7 @@ class Params:
     """Post-processing parameters: all of them can change without re-running the network."""
 
     # τ, γ and the verification threshold were chosen together on 14 scenes of the dev half of
-    # the suite at users' scale (docs/MODEL_CARD.md, "Verification"): F@1 voxel 0.574 there,
+    # the suite at users' scale (docs/MODEL_CARD.md, "Verification"): F@1 voxel 0.581 there,
     # against 0.495 for τ 0.6, γ 0.6 without verification; verified, a lower τ proposes more and
     # the photos keep what they confirm.
     tau: float = setting(0.55, "probability threshold τ, in (0, 1)")
@@ -65,7 +65,8 @@ class Params:
     subvoxel: bool = setting(True, "points at sub-voxel positions (the probability-weighted centre of each "
                                    "point's 3×3×3 neighbourhood); --no-subvoxel gives voxel centres")
     """Move each point to the probability-weighted centre of its 3×3×3 neighbourhood
-    (subvoxel.py); False gives voxel centres, the paper's output."""
+    (subvoxel.py), and a verified one that moved to its refined position; False gives voxel
+    centres, the paper's output."""
     verify_min: float = setting(0.5, "verification threshold in [-1, 1]: a point whose textured patch matches "
                                      "the photos worse than this (zero-mean NCC) is dropped; -1 keeps every point "
                                      "some view sees (a run without verification ignores it)")

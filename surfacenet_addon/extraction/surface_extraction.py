@@ -202,7 +202,7 @@ class Extractor:
             # Candidates beyond the grid (in a cube's margin) may pull an edge voxel outwards:
             # points stay inside the volume, whose faces lie half a voxel past the outer centres.
             np.clip(idx, -0.5, c.grid_shape.astype(np.float64) - 0.5, out=idx)
-        idx = refined_index(c, rows, idx)
+            idx = refined_index(c, rows, idx)  # voxel centres (subvoxel off) stay voxel centres
         pts = c.origin[None, :] + idx * c.voxel_size
         return SurfacePoints(
             points=pts,

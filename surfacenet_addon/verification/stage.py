@@ -3,10 +3,11 @@ photos and stored in the result cache (ResultCache.voxel_verified … voxel_refi
 
 The candidates are the cache's core rows that some τ down to the cache's floor and some γ
 from GAMMA_FLOOR up make points at the run's N_v (rows that only another N_v, or a γ below
-GAMMA_FLOOR, makes points stay unverified and are kept as extracted). Each is checked at its sub-voxel position against the run's own points (its
-z-buffers and normals: verify_points' surface), in the job's photos at full resolution. The
-threshold that turns the result into points is the extraction's (extraction/verified.py), so
-the panel's Verification slider needs no second run.
+GAMMA_FLOOR, makes points stay unverified and are kept as extracted). Each is checked at its
+sub-voxel position against the run's own points (their z-buffers and normals: verify_points'
+surface), in the job's photos at full resolution (held as one grey atlas: 4 bytes a pixel, not
+counted in the run's memory budget). The threshold that turns the result into points is the
+extraction's (extraction/verified.py), so the panel's sliders need no second run.
 """
 from __future__ import annotations
 

@@ -6,7 +6,8 @@
     refinement   reference and source views, NCC of tangent-plane patches along the
                  reference ray, the move (photometric.py, refine.py)
 
-The device is the points' (a tensor's) or the one given; the result's tensors live there.
+The device is the points' (a tensor's) or the one given; the result's tensors live there, but for
+the refined positions (float64, on the CPU).
 """
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ class Verification:
     """Per-point outcome of the verification stage (N points)."""
 
     positions: torch.Tensor
-    """(N, 3) float32 refined positions (the given ones where moved is False)."""
+    """(N, 3) float64 world refined positions (the given ones where moved is False), on the CPU:
+    world coordinates far from the origin (georeferenced scenes) need float64's grain."""
     moved: torch.Tensor
     """(N,) bool: the point moved to its photo-consistent depth."""
     view_count: torch.Tensor
@@ -113,7 +115,7 @@ def _verify_block(views, p, given, normals, buffers, voxel_size, settings, devic
     normals = orient_normals(normals, mean_view_direction(views, p, seen, chunk))
     visible = seen & facing(views, p, normals, settings.facing_margin, chunk)
     r = refine_points(views, p, normals, visible, voxel_size, settings)
-    positions = (given + (r.positions - p).cpu().double()).float().to(device)
+    positions = given + (r.positions - p).cpu().double()
     return Verification(positions=positions, moved=r.moved, view_count=visible.sum(1),
                         frame_count=framed(views, p, chunk), score=r.score, peak_score=r.peak_score,
                         offset_vox=r.offset_vox, texture=r.texture, reference=r.reference, normals=normals)
@@ -122,6 +124,6 @@ def _verify_block(views, p, given, normals, buffers, voxel_size, settings, devic
 def _empty(device) -> Verification:
     f = torch.zeros(0, device=device)
     i = torch.zeros(0, dtype=torch.int64, device=device)
-    return Verification(positions=torch.zeros(0, 3, device=device),
+    return Verification(positions=torch.zeros(0, 3, dtype=torch.float64),
                         moved=torch.zeros(0, dtype=torch.bool, device=device), view_count=i, frame_count=i, score=f,
                         peak_score=f, offset_vox=f, texture=f, reference=i, normals=torch.zeros(0, 3, device=device))

@@ -65,7 +65,7 @@ def test_low_texture_points_keep_the_networks_position():
     assert flat.sum() > 50
     assert not r.moved[flat].any()
     assert (r.texture[flat] < SETTINGS.texture_min).all()
-    assert torch.equal(r.positions[flat], torch.tensor(pts[flat], dtype=torch.float32))  # to the last bit
+    assert torch.equal(r.positions[flat], torch.tensor(pts[flat], dtype=torch.float64))  # to the last bit
     assert (r.offset_vox[flat] == 0).all()
 
 

@@ -18,8 +18,8 @@ from test_verification_scene import sphere_scene
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 LOW = -1.3
-#: Every candidate a point: τ below the rows' probability, no ray pooling, voxel centres.
-ALL = Params(tau=0.5, gamma=0.0, nv=1, subvoxel=False)
+#: Every candidate a point: τ below the rows' probability, no ray pooling.
+ALL = Params(tau=0.5, gamma=0.0, nv=1)
 
 
 def sphere_cache() -> tuple[ResultCache, np.ndarray]:
@@ -52,7 +52,7 @@ def verified_sphere():
     s = sphere_scene()
     cache, labels = sphere_cache()
     before = extract_surface(cache, ALL)  # the run's points: the offset surface and the shell
-    report = verify_cache(cache, before.points, s.cameras, s.images, nv=1, subvoxel=False)
+    report = verify_cache(cache, before.points, s.cameras, s.images, nv=1)
     return cache, labels, before, report
 
 
@@ -86,13 +86,13 @@ def test_the_stage_puts_the_surface_back_and_removes_the_shell():
 def test_the_threshold_is_live_and_minus_one_keeps_every_seen_point():
     cache, labels, _, _ = verified_sphere()
     ex = Extractor(cache)
-    counts = [len(ex.extract(Params(tau=0.5, gamma=0.0, nv=1, subvoxel=False, verify_min=t, verify_share=0.0)))
+    counts = [len(ex.extract(Params(tau=0.5, gamma=0.0, nv=1, verify_min=t, verify_share=0.0)))
               for t in (-1.0, 0.3, 0.9)]
     assert counts[0] >= counts[1] >= counts[2] and counts[0] > counts[2]
     seen = cache.voxel_views > 0
     assert counts[0] == int(seen.sum())
     rows = np.arange(cache.n_voxels)
-    rule = seen & (~cache.voxel_textured | cache.voxel_moved | (cache.voxel_ncc >= np.float16(0.9)))
+    rule = seen & (~cache.voxel_textured | cache.voxel_moved | (cache.voxel_ncc == -1) | (cache.voxel_ncc >= np.float16(0.9)))
     assert np.array_equal(kept_rows(cache, rows, 0.9), rule)
     # the share: views that see a point over the views that frame it (16 cameras around: about
     # a third of them see a point of the sphere, all 16 frame it)

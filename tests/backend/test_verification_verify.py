@@ -50,14 +50,15 @@ def test_rgb_uint8_photos_and_torch_points_give_the_grey_float_result():
     rgb = [np.repeat((im * 255 + 0.5).astype(np.uint8)[..., None], 3, axis=2) for im in s.images]
     a = verify_points(torch.tensor(pts), s.cameras, rgb, s.voxel_size)
     b = verify_points(pts, s.cameras, s.images, s.voxel_size)
-    assert a.positions.dtype == torch.float32 and a.moved.all() and b.moved.all()
+    assert a.positions.dtype == torch.float64 and a.moved.all() and b.moved.all()
     assert torch.allclose(a.positions, b.positions, atol=0.05 * s.voxel_size)  # 8-bit rounding apart
     out = a.to_numpy()
     assert set(out) == {f.name for f in dataclasses.fields(Verification)} and out["positions"].shape == pts.shape
 
 
 def test_a_scene_far_from_the_world_origin_refines_as_well():
-    # the plane scene moved by 10⁵: float32 world coordinates would have a 0.1-voxel grain there
+    # the plane scene moved by 10⁵: float32 world coordinates would have a 0.1-voxel grain there;
+    # the positions come back in float64
     s = plane_scene()
     shift = np.array([1.0e5, -2.0e5, 3.0e4])
     cams = [Camera(c.name, c.K, c.R, c.t - c.R @ shift, c.width, c.height) for c in s.cameras]
@@ -66,7 +67,7 @@ def test_a_scene_far_from_the_world_origin_refines_as_well():
     far = verify_points(pts + shift, cams, s.images, s.voxel_size)
     assert torch.equal(near.moved, far.moved) and near.moved.all()
     err = np.abs(far.positions.double().numpy() - shift - near.positions.double().numpy())
-    assert err.max() < 0.05 * s.voxel_size + np.spacing(np.float32(2e5))
+    assert err.max() < 0.05 * s.voxel_size
 
 
 def test_chunking_gives_the_same_result_as_one_chunk():

@@ -131,7 +131,8 @@ def test_live_verification(fake_result, addon, tmp_path):
 
     def by_the_rule(threshold, share=0.2):  # 5 views frame every row here
         r = rows
-        ok = (views[r] > 0) & (views[r] >= share * 5 - 1e-6) & (~textured[r] | moved[r] | (cache.voxel_ncc[r] >= threshold))
+        ncc = cache.voxel_ncc[r]
+        ok = (views[r] > 0) & (views[r] >= share * 5 - 1e-6) & (~textured[r] | moved[r] | (ncc == -1) | (ncc >= threshold))
         return int(np.count_nonzero(~verified[r] | ok))
 
     low = len(obj.data.vertices)

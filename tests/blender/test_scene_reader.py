@@ -29,7 +29,7 @@ def test_job_file(empty_scene, addon, tmp_path):
     K, W, H = sr.intrinsics(cams[0].data, empty_scene)
     np.testing.assert_allclose(job["cameras"][0]["K"], K)
     assert all(os.path.isabs(c["image"]) and os.path.isfile(c["image"]) for c in job["cameras"])
-    assert (job["tau"], job["gamma"], job["beta"], job["nv"]) == (pytest.approx(0.6), pytest.approx(0.6), None, 5)
+    assert (job["tau"], job["gamma"], job["beta"], job["nv"]) == (pytest.approx(0.55), pytest.approx(0.6), None, 5)
     # the backend reads it back
     from importlib import import_module
 
