@@ -39,7 +39,7 @@ from .geometry.footprint import TRAINED_FOOTPRINT_MAX, match_footprints, shrink_
 from .io.images import load_image_with_alpha
 from .job import Job
 from .io.result_cache import CACHE_VERSION, ResultCache, save_cache
-from .network.runtime import choose_runtime, set_threads
+from .network.runtime import choose_runtime, resolve_device, set_threads
 from .extraction.surface_extraction import extract_surface
 from .view_selection.planner import plan_job_pairs
 from .io.ply import write_ply
@@ -95,14 +95,14 @@ def verify_run(job: Job, rec: Reconstruction, progress=None, log=None, cancel=No
     """The verification stage (verification/stage.py): the cache's candidates checked in the
     photos, then the points extracted again with the job's parameters, verification
     threshold included. A shard's cache is partial, so a shard does not verify."""
-    from .verification.stage import stage_device, verify_cache
+    from .verification.stage import verify_cache
 
     progress = progress or (lambda *a: None)
     t0 = time.perf_counter()
     nv = int(rec.report["params"]["nv"])
     progress("verify", 0, 1)
     report = verify_cache(rec.cache, rec.surface.points, job.cameras, list(_iter_views(job)), nv, job.params.subvoxel,
-                          device=stage_device(job.device), progress=lambda d, t: progress("verify", d, t),
+                          device=resolve_device(job.device), progress=lambda d, t: progress("verify", d, t),
                           log=log, cancel=cancel)
     rec.surface = extract_surface(rec.cache, dataclasses.replace(job.params, nv=nv))
     report["points_before"], report["points"] = rec.report["points"], int(len(rec.surface.points))

@@ -102,7 +102,7 @@ class ResultCache:
     None when built means all."""
     # The verification stage's result per row (None: the run did not verify).
     voxel_verified: np.ndarray | None = None
-    """(M,) bool the row was checked in the photos (core rows above the floor at the run's N_v)."""
+    """(M,) bool the row was checked in the photos (verification/stage.candidate_rows)."""
     voxel_views: np.ndarray | None = None
     """(M,) uint8 views that see the row's point: in frame, unoccluded, facing (at most 255)."""
     voxel_frames: np.ndarray | None = None

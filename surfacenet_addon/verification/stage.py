@@ -14,7 +14,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import torch
 
 from ..extraction.surface_extraction import Extractor
 from ..io.result_cache import ResultCache
@@ -82,10 +81,3 @@ def verify_cache(cache: ResultCache, surface_points: np.ndarray, cameras, images
     log(f"verification: {len(rows):,} candidates checked in the photos in {seconds:.1f} s, "
         f"{report['moved']:,} moved, {report['unseen']:,} seen by no view")
     return report
-
-
-def stage_device(device: str) -> str:
-    """The device the stage runs on: the network's ("auto": a GPU if there is one)."""
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    return device

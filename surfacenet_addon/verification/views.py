@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from ..errors import InputError
-from ..io.images import check_size, load_image
+from ..io.images import check_size
 
 #: Rec. 601 luma weights of R, G, B.
 LUMA = (0.299, 0.587, 0.114)
@@ -69,11 +69,6 @@ def grey_image(image) -> torch.Tensor:
     if img.ndim != 2:
         raise InputError(f"expected an (H, W) or (H, W, 3) image, got shape {tuple(img.shape)}")
     return img.clamp(0.0, 1.0)
-
-
-def load_grey_images(cameras) -> list[torch.Tensor]:
-    """Each camera's photo (its image_path) as an (H, W) grey tensor."""
-    return [grey_image(load_image(cam.image_path, (cam.width, cam.height))) for cam in cameras]
 
 
 def view_stack(cameras, images, device="cpu", origin=None) -> ViewStack:
